@@ -1,0 +1,92 @@
+# Redis + the four VLMPC services. `docker compose up` then REST on 127.0.0.1:8000-8003.
+# Keys for remote VLMs (OPENAI_API_KEY, DINOX_API_TOKEN) are read from the caller's environment.
+
+x-service: &service
+  restart: unless-stopped
+  environment: &urls
+    PLANNER_URL: http://planner:8000
+    GATEWAY_URL: http://vlm_gateway:8001
+    PREDICTOR_URL: http://predictor:8002
+    SIM_URL: http://sim:8003
+
+services:
+  redis:
+    image: redis:7
+    command: ["redis-server", "--save", "", "--appendonly", "no"]
+    healthcheck:
+      test: ["CMD", "redis-cli", "ping"]
+      interval: 5s
+      timeout: 3s
+      retries: 10
+
+  sim:
+    <<: *service
+    build: { context: ., dockerfile: services/sim/Dockerfile }
+    ports: ["8003:8003"]
+    environment:
+      <<: *urls
+      SIM_PORT: "8003"
+    healthcheck:
+      test: ["CMD", "curl", "-fsS", "http://127.0.0.1:8003/readyz"]
+      interval: 10s
+      timeout: 3s
+      retries: 10
+      start_period: 30s
+
+  vlm_gateway:
+    <<: *service
+    build: { context: ., dockerfile: services/vlm_gateway/Dockerfile }
+    ports: ["8001:8001"]
+    environment:
+      <<: *urls
+      GATEWAY_PORT: "8001"
+      REDIS_URL: redis://redis:6379/0
+      OPENAI_API_KEY: ${OPENAI_API_KEY:-}
+      DINOX_API_TOKEN: ${DINOX_API_TOKEN:-}
+    depends_on:
+      redis: { condition: service_healthy }
+    healthcheck:
+      test: ["CMD", "curl", "-fsS", "http://127.0.0.1:8001/readyz"]
+      interval: 10s
+      timeout: 3s
+      retries: 10
+      start_period: 20s
+
+  predictor:
+    <<: *service
+    build: { context: ., dockerfile: services/predictor/Dockerfile }
+    ports: ["8002:8002"]
+    environment:
+      <<: *urls
+      PREDICTOR_PORT: "8002"
+      PREDICTOR_THREADS: "2"
+    healthcheck:
+      test: ["CMD", "curl", "-fsS", "http://127.0.0.1:8002/readyz"]
+      interval: 10s
+      timeout: 3s
+      retries: 10
+      start_period: 60s
+
+  planner:
+    <<: *service
+    build: { context: ., dockerfile: services/planner/Dockerfile }
+    ports: ["8000:8000"]
+    environment:
+      <<: *urls
+      PLANNER_PORT: "8000"
+      PLANNER_RUNS_DIR: /runs
+    volumes:
+      - runs:/runs
+    depends_on:
+      sim: { condition: service_healthy }
+      vlm_gateway: { condition: service_healthy }
+      predictor: { condition: service_healthy }
+    healthcheck:
+      test: ["CMD", "curl", "-fsS", "http://127.0.0.1:8000/readyz"]
+      interval: 10s
+      timeout: 3s
+      retries: 10
+      start_period: 20s
+
+volumes:
+  runs:

@@ -1,0 +1,1 @@
+"""Wire contracts and plumbing shared by every service."""

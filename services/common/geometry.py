@@ -1,0 +1,83 @@
+"""Pinhole camera geometry: pixel + depth ↔ 3-D world point (the paper's `T`), vectorised.
+
+Camera frame is OpenCV's (x right, y down, z forward); depth is the camera-frame z in metres;
+the centre of pixel (column i, row j) is at (u, v) = (i, j).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def intrinsics_from_fov(width: int, height: int, fov_y_deg: float) -> np.ndarray:
+    """K for a symmetric pinhole with vertical field of view ``fov_y_deg`` (square pixels)."""
+    f = 0.5 * height / np.tan(np.deg2rad(fov_y_deg) / 2.0)
+    return np.array(
+        [[f, 0.0, (width - 1) / 2.0], [0.0, f, (height - 1) / 2.0], [0.0, 0.0, 1.0]],
+        dtype=np.float64,
+    )
+
+
+def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray | None = None) -> np.ndarray:
+    """world_T_cam (4×4) of a camera at ``eye`` looking at ``target``, OpenCV axes."""
+    eye = np.asarray(eye, np.float64)
+    up = np.array([0.0, 0.0, 1.0]) if up is None else np.asarray(up, np.float64)
+    z = np.asarray(target, np.float64) - eye
+    z /= np.linalg.norm(z)
+    x = np.cross(z, up)
+    if np.linalg.norm(x) < 1e-9:
+        raise ValueError("up vector is parallel to the viewing direction")
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)  # points down in the image
+    T = np.eye(4)
+    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, y, z, eye
+    return T
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Intrinsics ``K`` (3×3) and pose ``world_T_cam`` (4×4)."""
+
+    K: np.ndarray
+    world_T_cam: np.ndarray
+
+    @property
+    def cam_T_world(self) -> np.ndarray:
+        R, t = self.world_T_cam[:3, :3], self.world_T_cam[:3, 3]
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R.T, -R.T @ t
+        return T
+
+    def unproject(self, uv: np.ndarray, depth: np.ndarray) -> np.ndarray:
+        """Pixels ``uv[..., 2]`` with depths ``depth[...]`` → world points ``[..., 3]``."""
+        uv = np.asarray(uv, np.float64)
+        d = np.asarray(depth, np.float64)
+        fx, fy, cx, cy = self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]
+        cam = np.stack([(uv[..., 0] - cx) / fx * d, (uv[..., 1] - cy) / fy * d, d], axis=-1)
+        R, t = self.world_T_cam[:3, :3], self.world_T_cam[:3, 3]
+        out: np.ndarray = cam @ R.T + t
+        return out
+
+    def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """World points ``[..., 3]`` → (pixels ``[..., 2]``, depths ``[...]``)."""
+        p = np.asarray(points, np.float64)
+        T = self.cam_T_world
+        cam = p @ T[:3, :3].T + T[:3, 3]
+        z = cam[..., 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = self.K[0, 0] * cam[..., 0] / z + self.K[0, 2]
+            v = self.K[1, 1] * cam[..., 1] / z + self.K[1, 2]
+        return np.stack([u, v], axis=-1), z
+
+    def depth_to_points(self, depth: np.ndarray) -> np.ndarray:
+        """A whole H×W depth image → H×W×3 world points."""
+        h, w = depth.shape
+        vv, uu = np.mgrid[0:h, 0:w]
+        return self.unproject(np.stack([uu, vv], axis=-1), depth)
+
+    def scaled(self, sx: float, sy: float) -> Camera:
+        """The same camera for an image resized by (sx, sy) (pixel centres kept aligned)."""
+        S = np.array([[sx, 0, 0.5 * (sx - 1)], [0, sy, 0.5 * (sy - 1)], [0, 0, 1.0]])
+        return Camera(K=S @ self.K, world_T_cam=self.world_T_cam)

@@ -1,0 +1,1 @@
+"""VLMPC and Traj-VLMPC planning, episodes and traces."""

@@ -1,0 +1,1 @@
+"""DMVFN-Act action-conditioned video prediction on the CPU."""

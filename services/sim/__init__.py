@@ -1,0 +1,1 @@
+"""PyBullet Franka Panda simulator: tasks, cameras, success checks, oracle rollouts."""

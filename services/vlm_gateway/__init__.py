@@ -1,0 +1,1 @@
+"""VLM gateway: the paper's prompts over OpenAI/Qwen/DINO-X/local backends, cached in Redis."""
