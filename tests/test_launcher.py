@@ -39,7 +39,7 @@ def _refused(url: str) -> bool:
 
 def test_stack_ready_then_nothing_left(tmp_path: Path) -> None:
     before = _service_pids()
-    ports = {name: port + 10_000 for name, port in SERVICES.items()}
+    ports = {name: port + 9_000 for name, port in SERVICES.items()}
     with Stack(ports=ports, log_dir=tmp_path) as stack:
         children = {p.pid for p in stack.procs.values()}
         assert children <= _service_pids()
