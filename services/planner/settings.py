@@ -1,7 +1,15 @@
-"""Settings of the planner service (environment prefix ``PLANNER_``)."""
+"""Settings of the planner service (environment prefix ``PLANNER_``).
+
+Every VLMPC hyperparameter lives here, with the paper's (or its reference's) value as the default
+where one is given and a CPU-sized value otherwise (N = 64, T = 5 instead of the paper's 200/20).
+"""
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field
 from pydantic_settings import SettingsConfigDict
 
 from services.common.settings import ServiceSettings
@@ -11,3 +19,45 @@ class PlannerSettings(ServiceSettings):
     model_config = SettingsConfigDict(env_prefix="PLANNER_", extra="ignore")
 
     port: int = 8000
+    runs_dir: Path = Field(default=Path("runs"), description="episode outputs (trace, GIF)")
+    default_method: str = "vlmpc"
+    max_episodes: int = Field(default=64, ge=1, description="live episodes kept in memory")
+    max_steps: int = Field(default=40, ge=1, description="episode step limit unless given")
+    predictor_timeout_s: float = Field(default=60.0, gt=0, description="batched prediction")
+    gateway_timeout_s: float = Field(default=30.0, gt=0)
+    sim_timeout_s: float = Field(default=30.0, gt=0)
+
+    # conditional action sampling (Eqs. 1-3)
+    num_samples: int = Field(default=64, ge=1, le=4096, description="N candidate sequences")
+    horizon: int = Field(default=5, ge=1, le=50, description="T actions per sequence")
+    w_m: float = Field(default=0.02, ge=0, description="Eq. 2: metres per step per VLM direction")
+    w_r: float = Field(default=0.05, ge=0, description="Eq. 2: radians per step per direction")
+    w_vlm: float = Field(default=0.5, ge=0, description="Eq. 3: weight of μ_VLM")
+    w_sub: float = Field(default=0.5, ge=0, description="Eq. 3: weight of μ_sub (warm start)")
+    sigma_m: float = Field(default=0.01, ge=0, description="Σ: translation noise std, metres")
+    sigma_r: float = Field(default=0.02, ge=0, description="Σ: rotation noise std, radians")
+    noise_beta: float = Field(
+        default=0.5, ge=0, lt=1, description="time correlation n_t = β n_{t-1} + (1-β) ε (VP²)"
+    )
+    noise: Literal["correlated", "independent"] = "correlated"
+    gripper_sampling: Literal["hold", "bernoulli"] = Field(
+        default="hold",
+        description="hold: g = [μ_g ≥ 0.5] for every candidate; bernoulli: per-sequence draw",
+    )
+    gripper_flip_p: float = Field(default=0.1, ge=0, le=0.5, description="bernoulli: p floor")
+    max_step_m: float = Field(default=0.05, gt=0, description="per-step translation limit")
+    max_rot_rad: float = Field(default=0.2, gt=0, description="per-step rotation limit")
+
+    # prediction and costs (Eqs. 7-15)
+    image_size: int = Field(default=64, ge=16, le=256, description="predictor frame side, px")
+    tracker_max_px_per_step: float = Field(
+        default=6.0, gt=0, description="search-window growth per predicted step, pixels"
+    )
+    tracker_window_px: float = Field(default=4.0, ge=0, description="search-window base radius")
+    tracker_colour_weight: float = Field(
+        default=0.5, ge=0, description="weight of the vocabulary colour prior in the tracker score"
+    )
+    interference_weight: float = Field(default=1.0, ge=0, description="Eq. 12 second term")
+    interference_radius_px: float = Field(
+        default=12.0, gt=0, description="Eq. 12: distance to interference counted up to this"
+    )
