@@ -1,0 +1,109 @@
+"""3-D grounding of image boxes: the paper's ``T c(·)`` (Eqs. for P_init, P_end), made robust.
+
+A box's centre pixel may fall on a depth hole, on the background or on an object's edge, so the
+point of a box is computed from *all* its pixels' 3-D points: invalid depths are dropped, points
+on the table plane are dropped when the object stands out of it, and the object's position and
+axis-aligned extent come from robust statistics (trimmed percentiles) of what is left.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from services.common.geometry import Camera
+from services.common.schemas import Box
+
+MIN_POINTS = 3
+"""Fewer valid pixels than this and a box cannot be grounded."""
+
+
+class GroundingError(ValueError):
+    """A box with no usable depth inside the image."""
+
+
+@dataclass(frozen=True)
+class GroundedObject:
+    """An object in the world frame: a reference point and an axis-aligned extent (metres)."""
+
+    label: str
+    center: np.ndarray  # (3,) middle of the trimmed extent
+    lo: np.ndarray  # (3,) lower corner
+    hi: np.ndarray  # (3,) upper corner
+    n_points: int
+
+    @property
+    def top(self) -> np.ndarray:
+        """The centre of the top face (where a gripper presses or hovers)."""
+        return np.array([self.center[0], self.center[1], self.hi[2]])
+
+    @property
+    def half_extent(self) -> np.ndarray:
+        return np.asarray((self.hi - self.lo) / 2.0)
+
+    def as_json(self) -> dict[str, object]:
+        return {
+            "label": self.label,
+            "center_m": [round(float(x), 4) for x in self.center],
+            "lo_m": [round(float(x), 4) for x in self.lo],
+            "hi_m": [round(float(x), 4) for x in self.hi],
+            "n_points": self.n_points,
+        }
+
+
+def box_points(
+    box: Box, depth: np.ndarray, camera: Camera, max_depth_m: float = 10.0
+) -> np.ndarray:
+    """World points (P, 3) of the box's pixels with a valid depth."""
+    h, w = depth.shape
+    u0, v0 = max(0, int(np.floor(box.x1))), max(0, int(np.floor(box.y1)))
+    u1, v1 = min(w - 1, int(np.ceil(box.x2))), min(h - 1, int(np.ceil(box.y2)))
+    if u1 < u0 or v1 < v0:
+        return np.zeros((0, 3))
+    vv, uu = np.mgrid[v0 : v1 + 1, u0 : u1 + 1]
+    d = depth[v0 : v1 + 1, u0 : u1 + 1].astype(np.float64)
+    valid = np.isfinite(d) & (d > 1e-4) & (d < max_depth_m)
+    uv = np.stack([uu[valid], vv[valid]], axis=-1).astype(np.float64)
+    return camera.unproject(uv, d[valid])
+
+
+def ground_box(
+    box: Box,
+    depth: np.ndarray,
+    camera: Camera,
+    table_z: float | None = None,
+    trim: float = 5.0,
+    above_table_m: float = 0.004,
+) -> GroundedObject:
+    """One box → a :class:`GroundedObject` (raises :class:`GroundingError` when it has no depth)."""
+    pts = box_points(box, depth, camera)
+    if len(pts) < MIN_POINTS:
+        raise GroundingError(f"box {box.label or '?'} has fewer than {MIN_POINTS} valid depths")
+    if table_z is not None:
+        raised = pts[pts[:, 2] > table_z + above_table_m]
+        # a flat object (towel, spill, board) has no raised points: keep its footprint on the table
+        if len(raised) >= max(MIN_POINTS, 0.05 * len(pts)):
+            pts = raised
+    lo = np.percentile(pts, trim, axis=0)
+    hi = np.percentile(pts, 100.0 - trim, axis=0)
+    if table_z is not None:
+        lo[2] = min(lo[2], table_z)  # an object on the table reaches down to it
+        hi[2] = max(hi[2], table_z)
+    # the middle of the trimmed extent, not the mean of the points: the camera sees the top and
+    # the near faces, so the points' mean leans towards the camera
+    center = 0.5 * (lo + hi)
+    return GroundedObject(box.label, center, lo, hi, len(pts))
+
+
+def ground_boxes(
+    boxes: list[Box], depth: np.ndarray, camera: Camera, table_z: float | None = None
+) -> list[GroundedObject]:
+    """Ground every box that has depth; boxes without any are skipped (they cannot be avoided)."""
+    out = []
+    for b in boxes:
+        try:
+            out.append(ground_box(b, depth, camera, table_z))
+        except GroundingError:
+            continue
+    return out

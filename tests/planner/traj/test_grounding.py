@@ -1,0 +1,59 @@
+"""3-D grounding of boxes through depth and the camera (the paper's T)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from services.common.schemas import Box
+from services.planner.traj.grounding import GroundingError, ground_box, ground_boxes
+from tests.planner.traj.scene import TABLE_Z, camera, project_box, render_depth
+
+W = H = 128
+LO, HI = np.array([0.48, -0.05, 0.0]), np.array([0.54, 0.01, 0.08])
+
+
+def test_box_on_table_grounds_to_its_centre_and_extent() -> None:
+    cam = camera(W, H)
+    depth = render_depth(cam, W, H, [(LO, HI)])
+    obj = ground_box(project_box(cam, LO, HI, "cube"), depth, cam, table_z=TABLE_Z)
+    assert obj.label == "cube"
+    # the box pixels include table around the object: those are dropped, not averaged in
+    assert np.allclose(obj.center[:2], (LO[:2] + HI[:2]) / 2, atol=0.012)
+    assert abs(obj.hi[2] - HI[2]) < 0.01 and obj.lo[2] == pytest.approx(TABLE_Z)
+    assert np.all(obj.hi[:2] - obj.lo[:2] > 0.03)  # extent, not a point
+    assert np.all(obj.hi[:2] - obj.lo[:2] < 0.09)
+
+
+def test_centre_pixel_hole_and_noise_do_not_matter() -> None:
+    cam = camera(W, H)
+    depth = render_depth(cam, W, H, [(LO, HI)])
+    box = project_box(cam, LO, HI)
+    u, v = (round(c) for c in box.center)
+    holed = depth.copy()
+    holed[v - 1 : v + 2, u - 1 : u + 2] = 0.0  # a hole where the centre pixel is
+    holed[v + 3, u] = np.nan
+    obj = ground_box(box, holed, cam, table_z=TABLE_Z)
+    ref = ground_box(box, depth, cam, table_z=TABLE_Z)
+    assert np.allclose(obj.center, ref.center, atol=0.005)
+
+
+def test_flat_object_keeps_its_footprint() -> None:
+    cam = camera(W, H)
+    lo, hi = np.array([0.4, 0.1, 0.0]), np.array([0.5, 0.2, 0.002])
+    depth = render_depth(cam, W, H, [(lo, hi)])
+    obj = ground_box(project_box(cam, lo, hi, "spill"), depth, cam, table_z=TABLE_Z)
+    assert np.allclose(obj.center[:2], [0.45, 0.15], atol=0.01)
+    assert obj.hi[2] < 0.01
+    assert obj.hi[0] - obj.lo[0] > 0.07
+
+
+def test_box_without_depth_is_an_error_and_skipped_in_a_list() -> None:
+    cam = camera(W, H)
+    depth = render_depth(cam, W, H, [(LO, HI)])
+    box = project_box(cam, LO, HI)
+    with pytest.raises(GroundingError):
+        ground_box(box, np.zeros_like(depth), cam)
+    outside = Box(x1=500, y1=500, x2=600, y2=600, label="far")
+    got = ground_boxes([outside, box], depth, cam, table_z=TABLE_Z)
+    assert len(got) == 1 and got[0].label == ""
