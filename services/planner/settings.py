@@ -45,8 +45,9 @@ class PlannerSettings(ServiceSettings):
         description="hold: g = [μ_g ≥ 0.5] for every candidate; bernoulli: per-sequence draw",
     )
     gripper_flip_p: float = Field(default=0.1, ge=0, le=0.5, description="bernoulli: p floor")
+    include_mean_candidate: bool = Field(default=True, description="candidate 0 = μ_t itself")
     max_step_m: float = Field(default=0.05, gt=0, description="per-step translation limit")
-    max_rot_rad: float = Field(default=0.2, gt=0, description="per-step rotation limit")
+    max_rot_rad: float = Field(default=0.25, gt=0, description="per-step rotation limit")
 
     # prediction and costs (Eqs. 7-15)
     image_size: int = Field(default=64, ge=16, le=256, description="predictor frame side, px")
@@ -54,6 +55,8 @@ class PlannerSettings(ServiceSettings):
         default=6.0, gt=0, description="search-window growth per predicted step, pixels"
     )
     tracker_window_px: float = Field(default=4.0, ge=0, description="search-window base radius")
+    tracker: Literal["colour", "ncc"] = "colour"
+    tracker_stride: int = Field(default=2, ge=1, le=4, description="colour tracker pixel stride")
     tracker_colour_weight: float = Field(
         default=0.5, ge=0, description="weight of the vocabulary colour prior in the tracker score"
     )

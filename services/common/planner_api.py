@@ -1,0 +1,175 @@
+"""Wire contracts of the planner service (VLMPC, Traj-VLMPC) and its typed async client.
+
+``POST /plan`` — one planning iteration on a supplied observation (stateless: the caller passes
+the history and the planner state back in); ``/episodes`` — closed-loop episodes on the sim as
+resources: create, ``POST /episodes/{id}/step``, status, trace, GIF, delete.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import httpx
+from pydantic import Field
+
+from services.common.http import make_client
+from services.common.schemas import Action, Box, Observation, PngB64, Strict, TaskSpec
+
+EpisodeState = Literal["running", "success", "failed"]
+"""``failed`` = step limit reached (or the planner gave up) without success."""
+Param = bool | int | float | str
+
+
+class PlanRequest(Strict):
+    observation: Observation
+    task: TaskSpec
+    method: str = Field(default="vlmpc", max_length=64, description="a registered planner")
+    seed: int = Field(default=0, ge=0, le=2**31 - 1)
+    previous_rgb: PngB64 | None = Field(
+        default=None, description="O_{t-1} for the predictor (O_t when omitted)"
+    )
+    past_actions: list[Action] = Field(
+        default_factory=list, max_length=2, description="a_{t-1}, a_t (zeros when omitted)"
+    )
+    state: dict[str, Any] = Field(
+        default_factory=dict, description="planner state from the previous response (warm start)"
+    )
+    env_id: str | None = Field(default=None, description="sim env, needed by vlmpc-oracle")
+    params: dict[str, Param] = Field(
+        default_factory=dict, description="planner settings overrides, e.g. num_samples"
+    )
+
+
+class PlanResponse(Strict):
+    method: str
+    actions: list[list[float]] = Field(description="what to execute now (VLMPC: one action)")
+    done: bool = False
+    chosen_index: int | None = Field(default=None, description="n* = argmin_n C^n(t)")
+    sequence: list[list[float]] | None = Field(default=None, description="S^{n*}, T×7")
+    costs: dict[str, list[float]] | None = Field(
+        default=None, description="per-candidate costs: pixel, vlm, total (normalised)"
+    )
+    state: dict[str, Any] = Field(description="pass back as PlanRequest.state next time")
+    overlays: list[Box] = Field(default_factory=list)
+    trace: dict[str, Any]
+
+
+class EpisodeCreate(Strict):
+    task: str = Field(min_length=1, max_length=64, description="sim task family")
+    method: str = Field(default="vlmpc", max_length=64)
+    seed: int = Field(default=0, ge=0, le=2**31 - 1)
+    max_steps: int | None = Field(default=None, ge=1, le=1000)
+    instruction: str | None = Field(default=None, max_length=2000, description="override")
+    use_goal_image: bool = Field(default=True, description="give the planner the sim's goal G")
+    params: dict[str, Param] = Field(default_factory=dict, description="settings overrides")
+
+
+class Timings(Strict):
+    observe_ms: float = 0.0
+    plan_ms: float = 0.0
+    act_ms: float = 0.0
+    total_ms: float = 0.0
+    planner: dict[str, float] = Field(default_factory=dict, description="the planner's breakdown")
+
+
+class EpisodeStatus(Strict):
+    id: str
+    task: str
+    method: str
+    seed: int
+    instruction: str
+    env_id: str
+    status: EpisodeState
+    done: bool
+    success: bool
+    steps: int
+    max_steps: int
+    interference_moved: bool | None = None
+    last_timings: Timings | None = None
+    outputs: str = Field(description="folder of this episode's trace.json and video.gif")
+
+
+class StepResult(Strict):
+    episode_id: str
+    step: int = Field(description="steps done after this one")
+    actions: list[list[float]] = Field(description="what the sim executed, as commanded")
+    success: bool
+    done: bool
+    status: EpisodeState
+    timings: Timings
+    trace: dict[str, Any]
+
+
+class EpisodeTrace(Strict):
+    episode_id: str
+    method: str
+    steps: list[dict[str, Any]]
+
+
+class PlannerError(Exception):
+    """A problem+json answer from the planner."""
+
+    def __init__(self, status: int, body: dict[str, Any]) -> None:
+        super().__init__(f"{status}: {body.get('detail') or body.get('title')}")
+        self.status = status
+        self.body = body
+
+
+class PlannerClient:
+    """Typed async client of the planner; use as ``async with PlannerClient(url) as planner``."""
+
+    def __init__(
+        self,
+        base_url: str,
+        timeout_s: float = 300.0,
+        retries: int = 0,
+        transport: httpx.AsyncBaseTransport | None = None,
+    ) -> None:
+        # A step POST acts on the robot: never retried by the transport.
+        self._client = make_client(
+            base_url, timeout_s=timeout_s, retries=retries, retry_post=False, transport=transport
+        )
+
+    async def __aenter__(self) -> PlannerClient:
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self._client.aclose()
+
+    async def _call(self, method: str, url: str, body: dict[str, Any] | None = None) -> bytes:
+        r = await self._client.request(method, url, json=body)
+        if r.status_code >= 400:
+            try:
+                problem = r.json()
+            except ValueError:
+                problem = {"detail": r.text[:500]}
+            raise PlannerError(r.status_code, problem)
+        return r.content
+
+    async def plan(self, req: PlanRequest) -> PlanResponse:
+        """One stateless planning iteration."""
+        body = req.model_dump(mode="json", exclude_none=True)
+        return PlanResponse.model_validate_json(await self._call("POST", "/plan", body))
+
+    async def create_episode(self, req: EpisodeCreate) -> EpisodeStatus:
+        body = req.model_dump(mode="json", exclude_none=True)
+        return EpisodeStatus.model_validate_json(await self._call("POST", "/episodes", body))
+
+    async def step(self, episode_id: str) -> StepResult:
+        """One closed-loop step: observe → plan → act."""
+        raw = await self._call("POST", f"/episodes/{episode_id}/step")
+        return StepResult.model_validate_json(raw)
+
+    async def status(self, episode_id: str) -> EpisodeStatus:
+        return EpisodeStatus.model_validate_json(await self._call("GET", f"/episodes/{episode_id}"))
+
+    async def trace(self, episode_id: str) -> EpisodeTrace:
+        raw = await self._call("GET", f"/episodes/{episode_id}/trace")
+        return EpisodeTrace.model_validate_json(raw)
+
+    async def video(self, episode_id: str) -> bytes:
+        """The episode's GIF with the boxes drawn."""
+        return await self._call("GET", f"/episodes/{episode_id}/video.gif")
+
+    async def delete(self, episode_id: str) -> None:
+        await self._call("DELETE", f"/episodes/{episode_id}")

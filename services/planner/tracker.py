@@ -1,0 +1,222 @@
+"""The lightweight visual tracker VT of paper Eq. 11, batched over all N×T predicted frames.
+
+The paper uses SiamRPN, a trained network we cannot download. Two trackers, chosen by name
+(``TRACKERS``), both initialised by the boxes φC found on O_t and both vectorised over every
+predicted frame at once (no Python loop over frames):
+
+* ``colour`` (default, ~1 ms per box at N·T = 320 frames of 64²): the object's flat colour — the
+  scene vocabulary's colour for its label, the gripper's magenta fiducial above all, else the
+  median colour of the box centre on O_t — is back-projected into every frame and the box follows
+  the shift of the colour-weighted centroid (one mean-shift step, as in CamShift);
+* ``ncc``: normalised cross-correlation of the box's template from O_t (one ``conv2d`` over the
+  N·T frames per box), plus the colour prior; for textured objects, ~10× slower.
+
+Frames of one rollout are not tracked one after another: the search at step τ is limited to a
+disc around the box's position on O_t whose radius grows with τ (``window_px +
+max_px_per_step·τ``), which bounds the motion the same way and keeps everything one tensor op.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+
+Colour = tuple[float, float, float]
+COLOUR_SIGMA = 40.0  # RGB distance at which a pixel counts ~60 % as the object's colour
+COLOUR_FLOOR = 0.3  # closeness below this is background
+MIN_MASS_FRACTION = 0.25  # less colour mass than this (of O_t's) = lost: the box stays put
+MIN_TEMPLATE_PX = 3
+TIE_BREAK = 1e-3  # per pixel of displacement: equal scores keep the box where it was
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    method: Literal["colour", "ncc"] = "colour"
+    window_px: float = 4.0
+    max_px_per_step: float = 6.0
+    colour_weight: float = 0.5
+    max_template_px: int = 12
+    stride: int = 1  # colour tracker: use every stride-th pixel (4× less work at 2)
+
+
+def colour_map(frames: torch.Tensor, rgb: Colour) -> torch.Tensor:
+    """[B, 3, H, W] in [0, 1] → [B, 1, H, W] closeness of each pixel to ``rgb`` (0-255)."""
+    target = torch.tensor(rgb, dtype=torch.float32).view(1, 3, 1, 1) / 255.0
+    d2 = (frames - target).pow(2).sum(dim=1, keepdim=True) * (255.0 / COLOUR_SIGMA) ** 2
+    return torch.exp(-0.5 * d2)
+
+
+def box_colours(
+    first: torch.Tensor, boxes: torch.Tensor, known: list[Colour | None]
+) -> torch.Tensor:
+    """[K, 3] colour (0-255) per box: the known one, else the median of the box's central half."""
+    h, w, _ = first.shape
+    out = torch.empty((boxes.shape[0], 3))
+    for i, (box, rgb) in enumerate(zip(boxes.tolist(), known, strict=True)):
+        if rgb is not None:
+            out[i] = torch.tensor(rgb)
+            continue
+        cu, cv = (box[0] + box[2]) / 2, (box[1] + box[3]) / 2
+        hu, hv = max((box[2] - box[0]) / 4, 1.0), max((box[3] - box[1]) / 4, 1.0)
+        u0, u1 = int(max(0, round(cu - hu))), int(min(w, round(cu + hu) + 1))
+        v0, v1 = int(max(0, round(cv - hv))), int(min(h, round(cv + hv) + 1))
+        patch = first[v0 : max(v1, v0 + 1), u0 : max(u1, u0 + 1)].reshape(-1, 3).to(torch.float32)
+        out[i] = patch.median(dim=0).values
+    return out
+
+
+def _closeness(pixels: torch.Tensor, rgb: torch.Tensor) -> torch.Tensor:
+    """[..., 3] pixels and [K, 3] colours, both 0-255 → [..., K] colour weight in [0, 1]."""
+    x = pixels.to(torch.float32) / COLOUR_SIGMA
+    c = rgb.to(torch.float32) / COLOUR_SIGMA
+    d2 = x.pow(2).sum(dim=-1, keepdim=True) - 2.0 * (x @ c.T) + c.pow(2).sum(dim=-1)
+    m = torch.exp(d2.mul_(-0.5))
+    return m.sub_(COLOUR_FLOOR).div_(1 - COLOUR_FLOOR).clamp_(min=0.0)
+
+
+def track_colour(
+    first: torch.Tensor,
+    frames: torch.Tensor,
+    boxes: torch.Tensor,
+    colours: list[Colour | None] | None = None,
+    cfg: TrackerConfig | None = None,
+) -> torch.Tensor:
+    """Colour back-projection + windowed centroid: boxes [K, 4] on O_t → [K, N, T, 4]."""
+    cfg = cfg or TrackerConfig()
+    n, t, h, w, _ = frames.shape
+    k = boxes.shape[0]
+    rgb = box_colours(first, boxes, colours or [None] * k)
+    b = boxes.to(torch.float32)
+    st = max(1, cfg.stride)
+    first, frames = first[::st, ::st], frames[:, :, ::st, ::st]
+    hs, ws = first.shape[:2]
+    vv, uu = torch.meshgrid(
+        torch.arange(0, h, st, dtype=torch.float32),
+        torch.arange(0, w, st, dtype=torch.float32),
+        indexing="ij",
+    )
+    uv = torch.stack([uu.reshape(-1), vv.reshape(-1)], dim=1)  # [HW, 2]
+    # centroid of the colour inside each box on O_t (the reference the shifts are measured from)
+    inbox = (uv[:, None, :] >= b[None, :, :2] - 1) & (uv[:, None, :] <= b[None, :, 2:] + 1)
+    m0 = _closeness(first.reshape(-1, 3), rgb) * inbox.all(dim=-1)  # [HW, K]
+    mass0 = m0.sum(dim=0)  # [K]
+    c0 = (m0.T @ uv) / mass0.clamp(min=1e-6)[:, None]  # [K, 2]
+    # search discs [T, HW, K]: motion bound + the object's own half extent
+    half = torch.maximum(b[:, 2] - b[:, 0], b[:, 3] - b[:, 1]) / 2.0
+    radius = cfg.window_px + cfg.max_px_per_step * torch.arange(1, t + 1, dtype=torch.float32)
+    dist = torch.cdist(uv, c0)  # [HW, K]
+    disc = dist[None] <= (radius[:, None] + half[None, :])[:, None, :]
+    m = _closeness(frames.reshape(n, t, hs * ws, 3), rgb).mul_(disc)  # [N, T, HW, K]
+    mass = m.sum(dim=2)  # [N, T, K]
+    c = torch.einsum("nthk,hd->ntkd", m, uv) / mass.clamp(min=1e-6)[..., None]
+    ok = (mass >= MIN_MASS_FRACTION * mass0) & (mass0 > 1e-3)
+    d = torch.where(ok[..., None], c - c0, torch.zeros(()))  # [N, T, K, 2]
+    shift = torch.cat([d, d], dim=-1).permute(2, 0, 1, 3)  # [K, N, T, 4]
+    return b[:, None, None, :] + shift
+
+
+def _template_slice(box: torch.Tensor, size: int, limit: int, max_px: int) -> tuple[int, int]:
+    """Integer [start, stop) of the pixels a box covers along one axis, clipped and sized."""
+    lo, hi = float(box[0]), float(box[1])
+    start = max(0, int(torch.ceil(torch.tensor(lo))))
+    stop = min(size, int(torch.floor(torch.tensor(hi))) + 1)
+    centre = (lo + hi) / 2.0
+    want = min(max(stop - start, MIN_TEMPLATE_PX), max_px, limit)
+    start = round(centre - (want - 1) / 2.0)
+    start = min(max(start, 0), size - want)
+    return start, start + want
+
+
+def track_ncc(
+    first: torch.Tensor,
+    frames: torch.Tensor,
+    boxes: torch.Tensor,
+    colours: list[tuple[float, float, float] | None] | None = None,
+    cfg: TrackerConfig | None = None,
+) -> torch.Tensor:
+    """Template matching by NCC (+ colour prior): boxes [K, 4] on O_t → [K, N, T, 4].
+
+    ``first`` is O_t [H, W, 3] and ``frames`` the predictions [N, T, H, W, 3], both uint8 at the
+    same resolution; ``boxes`` are ``[x1, y1, x2, y2]`` in its pixels. A tracked box is the
+    original box translated by the best match of its (centre-cropped) template.
+    """
+    cfg = cfg or TrackerConfig()
+    n, t, h, w, _ = frames.shape
+    k = boxes.shape[0]
+    colours = colours or [None] * k
+    batch = frames.reshape(n * t, h, w, 3).permute(0, 3, 1, 2).to(torch.float32) / 255.0
+    img0 = first.permute(2, 0, 1).to(torch.float32) / 255.0
+    sq = batch * batch
+    out = boxes.to(torch.float32)[:, None, None, :].expand(k, n, t, 4).clone()
+    steps = torch.arange(1, t + 1, dtype=torch.float32)
+    radius = cfg.window_px + cfg.max_px_per_step * steps  # [T]
+    for i in range(k):  # a handful of boxes; every frame of the batch is matched at once
+        x0, x1 = _template_slice(boxes[i, [0, 2]], w, w, cfg.max_template_px)
+        y0, y1 = _template_slice(boxes[i, [1, 3]], h, h, cfg.max_template_px)
+        th, tw = y1 - y0, x1 - x0
+        tmpl = img0[:, y0:y1, x0:x1]
+        tz = tmpl - tmpl.mean()
+        count = float(tz.numel())
+        ones = torch.ones((1, 3, th, tw))
+        num = F.conv2d(batch, tz[None])
+        s1 = F.conv2d(batch, ones)
+        s2 = F.conv2d(sq, ones)
+        var = (s2 - s1 * s1 / count).clamp(min=1e-6)
+        score = num / (var.sqrt() * tz.norm() + 1e-6)  # NCC in [-1, 1]
+        rgb = colours[i]
+        if rgb is not None and cfg.colour_weight > 0:
+            frac = F.avg_pool2d(colour_map(batch, rgb), (th, tw), stride=1)
+            score = score + cfg.colour_weight * frac
+        score = score.view(n, t, h - th + 1, w - tw + 1)
+        # displacement of every candidate top-left corner from the template's own corner
+        dy = torch.arange(h - th + 1, dtype=torch.float32) - y0
+        dx = torch.arange(w - tw + 1, dtype=torch.float32) - x0
+        dist = torch.sqrt(dy[:, None] ** 2 + dx[None, :] ** 2)  # [H', W']
+        inside = dist[None] <= radius[:, None, None]  # [T, H', W']
+        score = torch.where(inside[None], score - TIE_BREAK * dist, torch.tensor(-torch.inf))
+        best = score.flatten(start_dim=2).argmax(dim=2)  # [N, T]
+        shift_y = dy[best // (w - tw + 1)]
+        shift_x = dx[best % (w - tw + 1)]
+        out[i, ..., 0] += shift_x
+        out[i, ..., 2] += shift_x
+        out[i, ..., 1] += shift_y
+        out[i, ..., 3] += shift_y
+    return out
+
+
+Tracker = Callable[
+    [torch.Tensor, torch.Tensor, torch.Tensor, list[Colour | None] | None, TrackerConfig | None],
+    torch.Tensor,
+]
+TRACKERS: dict[str, Tracker] = {"colour": track_colour, "ncc": track_ncc}
+
+
+def track_boxes(
+    first: torch.Tensor,
+    frames: torch.Tensor,
+    boxes: torch.Tensor,
+    colours: list[Colour | None] | None = None,
+    cfg: TrackerConfig | None = None,
+) -> torch.Tensor:
+    """VT(V_t | e_t, s_t, I_t) (Eq. 11): boxes [K, 4] on O_t → tracked boxes [K, N, T, 4].
+
+    ``first`` is O_t [H, W, 3] and ``frames`` the predictions [N, T, H, W, 3], both uint8 at the
+    same resolution; ``boxes`` are ``[x1, y1, x2, y2]`` in its pixels; ``colours`` the known flat
+    colour (0-255) per box, or ``None`` where unknown. A tracked box is the O_t box translated.
+    """
+    cfg = cfg or TrackerConfig()
+    if boxes.shape[0] == 0:
+        n, t = frames.shape[:2]
+        return torch.zeros((0, n, t, 4))
+    return TRACKERS[cfg.method](first, frames, boxes, colours, cfg)
+
+
+def centres(boxes: torch.Tensor) -> torch.Tensor:
+    """c(·) of Eq. 12: [..., 4] boxes → [..., 2] centres (u, v)."""
+    return torch.stack(
+        [(boxes[..., 0] + boxes[..., 2]) / 2.0, (boxes[..., 1] + boxes[..., 3]) / 2.0], dim=-1
+    )
