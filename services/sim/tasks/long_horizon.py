@@ -1,0 +1,104 @@
+"""long_horizon (*put the peach on the plate and clean the table*): two sub-tasks in order."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from services.sim.tasks.base import Task, Waypoint, colour, const, register, sample_xy
+from services.sim.tasks.put_in_bowl import bowl_shapes
+from services.sim.tasks.wipe_spill import (
+    WIPED_FRACTION,
+    Spill,
+    add_towel,
+    arrange_wiped,
+    wipe_legs,
+)
+from services.sim.world import sphere
+
+PEACH_RADIUS_M = 0.025
+PLATE_RADIUS_M, PLATE_RIM_H_M = 0.075, 0.014
+ON_PLATE_RADIUS_M = 0.06
+
+
+@register
+class LongHorizon(Task):
+    name = "long_horizon"
+    step_limit = 200
+    templates = (
+        "put the peach on the plate and clean the table",
+        "place the peach on the plate, then wipe up the spill",
+        "put the fruit on the dish and wipe the spill with the towel",
+        "move the peach onto the plate and then clean up the water",
+    )
+
+    def build(self) -> None:
+        spill = sample_xy(self.rng, (0.5, 0.62), (-0.1, 0.1))
+        plate = sample_xy(self.rng, (0.4, 0.7), (-0.28, 0.28), [(spill, 0.22)])
+        peach = sample_xy(self.rng, (0.4, 0.7), (-0.28, 0.28), [(spill, 0.17), (plate, 0.18)])
+        towel = sample_xy(
+            self.rng, (0.4, 0.7), (-0.28, 0.28), [(spill, 0.2), (plate, 0.17), (peach, 0.13)]
+        )
+        self.spill = Spill(self.world, spill)
+        self.world.create(
+            "plate",
+            bowl_shapes(PLATE_RADIUS_M, PLATE_RIM_H_M, 14),
+            colour("plate"),
+            (*plate, 0.0),
+            friction=0.8,
+        )
+        self.world.create(
+            "peach",
+            [sphere(PEACH_RADIUS_M)],
+            colour("peach"),
+            (*peach, PEACH_RADIUS_M),
+            mass_kg=0.08,
+            friction=1.0,
+        )
+        self.world.client.changeDynamics(
+            self.world.uid("peach"), -1, rollingFriction=0.002, spinningFriction=0.002
+        )
+        add_towel(self.world, towel)
+        self.instruction = self.pick_instruction()
+
+    def on_plate(self) -> bool:
+        p, q = self.world.position("peach"), self.world.position("plate")
+        near = np.linalg.norm(p[:2] - q[:2]) < ON_PLATE_RADIUS_M
+        return bool(near and p[2] < 0.06 and not self.world.in_contact("peach", "panda"))
+
+    def update(self) -> None:
+        self.spill.update()
+        super().update()
+
+    def subgoals(self) -> list[bool]:
+        return [self.on_plate(), self.spill.fraction() >= WIPED_FRACTION]
+
+    def segments(self) -> dict[str, list[tuple[int, int]]]:
+        seg = super().segments()
+        seg["spill"] = [(self.world.uid(n), -1) for n in self.spill.names]
+        return seg
+
+    def positions(self) -> dict[str, np.ndarray]:
+        return {**super().positions(), "spill": np.array([*self.spill.center, 0.0])}
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        super().set_state(state)
+        self.spill.sync()
+
+    def arrange_goal(self) -> None:
+        q = self.world.position("plate")
+        self.world.set_pose("peach", (q[0], q[1], 0.006 + PEACH_RADIUS_M))
+        arrange_wiped(self, self.spill)
+
+    def expert_plan(self) -> list[Waypoint]:
+        if not self.on_plate():
+            q = self.world.position("plate")
+            return [
+                *self.pick_legs("peach", grasp_z=PEACH_RADIUS_M),
+                Waypoint(const([q[0], q[1], 0.16]), 1.0, tol_m=0.01),
+                Waypoint(const([q[0], q[1], 0.07]), 1.0, tol_m=0.01, speed_m=0.03),
+                Waypoint(const([q[0], q[1], 0.07]), 0.0, tol_m=1.0, hold_steps=4),
+                Waypoint(const([q[0], q[1], 0.16]), 0.0, tol_m=0.02),
+            ]
+        return wipe_legs(self, self.spill)
