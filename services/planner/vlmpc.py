@@ -1,0 +1,262 @@
+"""VLMPC (paper §3, Algorithm 1) and its ablations, registered as planners by name.
+
+One ``step``: φs, φC, φD on O_t (concurrently) → μ_t (Eqs. 1-3) → N×T candidates → one batched
+prediction (Eq. 7, or the sim's oracle rollout) → pixel cost (Eq. 8) and VLM-assisted cost on the
+tracked boxes (Eqs. 11-12) → switcher (Eq. 15) → argmin → first action; μ_sub for the next step
+from the rest of the *best* sequence.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import functools
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import cv2
+import numpy as np
+import torch
+
+from services.common.gateway_api import (
+    DirectionRequest,
+    LocalizeRequest,
+    LocalizeResult,
+    SwitchRequest,
+)
+from services.common.schemas import Box
+from services.planner import conditional_sampling as cs
+from services.planner.base import EpisodeContext, StepDecision, register_planner
+from services.planner.deps import call
+from services.planner.pixel_cost import pixel_cost
+from services.planner.settings import PlannerSettings
+from services.planner.switcher import switch_costs
+from services.planner.tracker import TrackerConfig, centres, track_boxes
+from services.planner.vlm_cost import vlm_cost
+
+VOCABULARY = Path(__file__).resolve().parents[1] / "common" / "vocabulary.json"
+
+
+@dataclass(frozen=True)
+class Variant:
+    """What an ablation changes (paper §5.4): the sampling mean, the costs, the predictor."""
+
+    mean: Literal["vlm", "zero"] = "vlm"
+    costs: Literal["switch", "pixel", "vlm"] = "switch"
+    predictor: Literal["model", "oracle"] = "model"
+
+
+VARIANTS: dict[str, Variant] = {
+    "vlmpc": Variant(),
+    "vlmpc-rs": Variant(mean="zero"),  # random sampling: μ = 0
+    "vlmpc-pd": Variant(costs="pixel"),  # pixel distance cost only
+    "vlmpc-vs": Variant(costs="vlm"),  # VLM-assisted cost only
+    "vlmpc-oracle": Variant(predictor="oracle"),  # sim rollouts instead of DMVFN-Act
+}
+
+
+@functools.cache
+def _colour_table() -> dict[str, tuple[float, float, float]]:
+    vocab = json.loads(VOCABULARY.read_text())
+    table: dict[str, tuple[float, float, float]] = {}
+    for key, cls in vocab["classes"].items():
+        rgb = tuple(float(c) for c in cls["rgb"])
+        for name in [key, key.replace("_", " "), *cls.get("synonyms", [])]:
+            table.setdefault(name.lower(), rgb)  # type: ignore[arg-type]
+    return table
+
+
+def label_colour(label: str) -> tuple[float, float, float] | None:
+    """The vocabulary's flat colour of a box label (class key or synonym), if it names one."""
+    return _colour_table().get(label.strip().lower())
+
+
+def resize_rgb(img: np.ndarray, size: int) -> np.ndarray:
+    if img.shape[:2] == (size, size):
+        return img
+    return cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA)
+
+
+def scale_box(box: Box, sx: float, sy: float) -> list[float]:
+    """A box to a resized image's pixels (pixel centres at integers on both images)."""
+    return [(box.x1 + 0.5) * sx - 0.5, (box.y1 + 0.5) * sy - 0.5,
+            (box.x2 + 0.5) * sx - 0.5, (box.y2 + 0.5) * sy - 0.5]  # fmt: skip
+
+
+def _r(x: torch.Tensor | np.ndarray, nd: int = 5) -> Any:
+    return np.round(np.asarray(x, dtype=np.float64), nd).tolist()
+
+
+class VLMPC:
+    def __init__(self, settings: PlannerSettings, variant: Variant, name: str) -> None:
+        self.settings = settings
+        self.variant = variant
+        self.name = name
+
+    def sampling_config(self) -> cs.SamplingConfig:
+        s = self.settings
+        rs = self.variant.mean == "zero"
+        return cs.SamplingConfig(
+            num_samples=s.num_samples,
+            horizon=s.horizon,
+            sigma=(s.sigma_m,) * 3 + (s.sigma_r,) * 3,  # type: ignore[arg-type]
+            max_step_m=s.max_step_m,
+            max_rot_rad=s.max_rot_rad,
+            noise=s.noise,
+            beta=s.noise_beta,
+            gripper="bernoulli" if rs else s.gripper_sampling,
+            gripper_flip_p=s.gripper_flip_p,
+            include_mean=s.include_mean_candidate and not rs,
+        )
+
+    async def _ask_vlm(self, ctx: EpisodeContext, timings: dict[str, float]) -> dict[str, Any]:
+        """φs, φC and φD on O_t, concurrently; only those this variant uses."""
+        obs, task, gw = ctx.observation, ctx.task, ctx.clients.gateway
+        common: dict[str, Any] = {
+            "image": obs.rgb,
+            "instruction": task.instruction,
+            "goal_image": task.goal_image,
+            "task": task.task,
+            "depth": obs.depth,
+            "intrinsics": obs.intrinsics,
+            "world_T_cam": obs.world_T_cam,
+            "achieved": [{"gripper_closed": obs.gripper_closed}],
+        }
+        jobs: dict[str, Any] = {}
+        if self.variant.mean == "vlm":
+            jobs["direction"] = gw.direction(DirectionRequest(**common))
+        if self.variant.costs != "pixel":
+            jobs["localize"] = gw.localize(LocalizeRequest(**common))
+        if self.variant.costs == "switch" and ctx.goal is not None:
+            jobs["switch"] = gw.switch(SwitchRequest(**common))
+        t0 = time.perf_counter()
+        names = list(jobs)
+        answers = await asyncio.gather(*(call(f"gateway.{n}", jobs[n], timings) for n in names))
+        timings["gateway_ms"] = (time.perf_counter() - t0) * 1000.0
+        return dict(zip(names, answers, strict=True))
+
+    async def _predict(
+        self, ctx: EpisodeContext, seq: torch.Tensor, o_t: np.ndarray, timings: dict[str, float]
+    ) -> np.ndarray:
+        size = self.settings.image_size
+        actions = seq.numpy().astype(np.float32)
+        if self.variant.predictor == "oracle":
+            if ctx.env_id is None:
+                raise ValueError("vlmpc-oracle needs a sim environment (env_id)")
+            frames = await call(
+                "sim", ctx.clients.sim.rollout(ctx.env_id, actions, size=(size, size)), timings
+            )
+        else:
+            history = np.stack([resize_rgb(ctx.history.prev_rgb, size), o_t])
+            frames = await call(
+                "predictor",
+                ctx.clients.predictor.predict(history, ctx.history.past_actions, actions),
+                timings,
+            )
+        frames = np.asarray(frames)
+        n, t = actions.shape[:2]
+        if frames.shape[:2] != (n, t) or frames.shape[-1] != 3:
+            raise ValueError(f"predicted frames of shape {frames.shape}, want [{n}, {t}, H, W, 3]")
+        if frames.shape[2:4] != (size, size):
+            flat = frames.reshape(n * t, *frames.shape[2:])
+            frames = np.stack([resize_rgb(f, size) for f in flat]).reshape(n, t, size, size, 3)
+        return frames
+
+    async def step(self, ctx: EpisodeContext) -> StepDecision:
+        s, timings = self.settings, {}
+        t_start = time.perf_counter()
+        answers = await self._ask_vlm(ctx, timings)
+        t0 = time.perf_counter()
+        # Eqs. 1-3: the sampling mean
+        if self.variant.mean == "vlm":
+            direction = torch.tensor(answers["direction"].result.as_list(), dtype=torch.float32)
+            mu_v = cs.mu_vlm(direction, s.w_m, s.w_r)
+            prev = ctx.state.get("mu_sub")
+            mu_sub = torch.tensor(prev, dtype=torch.float32) if prev is not None else None
+            mu = cs.blend_mean(mu_v, mu_sub, s.w_vlm, s.w_sub)
+        else:
+            mu_v, mu_sub = torch.zeros(7), None
+            mu = torch.zeros(7)
+            mu[cs.GRIPPER] = 0.5
+        gen = torch.Generator().manual_seed(ctx.seed)
+        seq = cs.sample_sequences(mu, self.sampling_config(), gen)
+        timings["sampling_ms"] = (time.perf_counter() - t0) * 1000.0
+        size = s.image_size
+        o_t = resize_rgb(ctx.rgb, size)
+        frames = await self._predict(ctx, seq, o_t, timings)
+        # hierarchical cost (§3.3)
+        t0 = time.perf_counter()
+        frames_t = torch.from_numpy(frames)
+        c_pixel = None
+        if ctx.goal is not None and self.variant.costs in ("switch", "pixel"):
+            c_pixel = pixel_cost(frames_t, torch.from_numpy(resize_rgb(ctx.goal, size)))
+        timings["pixel_cost_ms"] = (time.perf_counter() - t0) * 1000.0
+        c_vlm, tracked, overlays = None, None, []
+        loc: LocalizeResult | None = answers["localize"].result if "localize" in answers else None
+        if loc is not None:
+            overlays = [b for b in [loc.end_effector, loc.sub_goal, *loc.interference] if b]
+        if loc is not None and loc.end_effector is not None and loc.sub_goal is not None:
+            h, w = ctx.rgb.shape[:2]
+            sx, sy = size / w, size / h
+            named = [(loc.end_effector, "gripper"), (loc.sub_goal, loc.sub_goal_name)]
+            named += [(b, b.label) for b in loc.interference]
+            boxes = torch.tensor([scale_box(b, sx, sy) for b, _ in named], dtype=torch.float32)
+            colours = [label_colour(lbl) or label_colour(b.label) for b, lbl in named]
+            t0 = time.perf_counter()
+            cfg = TrackerConfig(
+                method=s.tracker,
+                window_px=s.tracker_window_px,
+                max_px_per_step=s.tracker_max_px_per_step,
+                colour_weight=s.tracker_colour_weight,
+                stride=s.tracker_stride,
+            )
+            tracked = track_boxes(torch.from_numpy(o_t), frames_t, boxes, colours, cfg)
+            timings["tracking_ms"] = (time.perf_counter() - t0) * 1000.0
+            t0 = time.perf_counter()
+            c = centres(tracked)  # [K, N, T, 2]
+            c_vlm = vlm_cost(
+                c[0],
+                c[1],
+                c[2:].permute(1, 2, 0, 3),
+                s.interference_weight,
+                s.interference_radius_px * size / 64.0,
+            )
+            timings["vlm_cost_ms"] = (time.perf_counter() - t0) * 1000.0
+        t0 = time.perf_counter()
+        if self.variant.costs == "pixel" and c_pixel is None:
+            raise ValueError(f"{self.name} needs a goal image (pixel cost only)")
+        if c_pixel is None and c_vlm is None:
+            raise ValueError("no cost available: no goal image and φC found no end effector/goal")
+        w_d = float(answers["switch"].result.w_D) if "switch" in answers else 0.5
+        total, w_d = switch_costs(c_pixel, c_vlm, w_d)
+        best = int(torch.argmin(total))  # n*
+        action = seq[best, 0]
+        mu_next = cs.mu_sub_from_best(seq[best])
+        ctx.state["mu_sub"] = _r(mu_next, 6)
+        timings["selection_ms"] = (time.perf_counter() - t0) * 1000.0
+        timings["total_ms"] = (time.perf_counter() - t_start) * 1000.0
+        trace: dict[str, Any] = {
+            "method": self.name,
+            "mu_vlm": _r(mu_v),
+            "mu_sub": _r(mu_sub) if mu_sub is not None else None,
+            "mu": _r(mu),
+            "chosen_index": best,
+            "sequence": _r(seq[best]),
+            "w_D": w_d,
+            "costs": {
+                "pixel": _r(c_pixel, 4) if c_pixel is not None else None,
+                "vlm": _r(c_vlm, 3) if c_vlm is not None else None,
+                "total": _r(total, 4),
+            },
+            "vlm": {k: v.model_dump(mode="json", exclude={"raw"}) for k, v in answers.items()},
+            "timings_ms": {k: round(v, 2) for k, v in timings.items()},
+        }
+        if tracked is not None:
+            trace["tracked_best"] = _r(centres(tracked[:, best]), 2)  # [K, T, 2] at image_size
+        return StepDecision(actions=[_r(action, 6)], trace=trace, overlays=overlays)
+
+
+for _name, _variant in VARIANTS.items():
+    register_planner(_name)(functools.partial(VLMPC, variant=_variant, name=_name))

@@ -1,0 +1,70 @@
+"""The batched tracker (Eq. 11): boxes follow synthetic objects through all N×T frames."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from services.planner.tracker import TrackerConfig, centres, track_boxes
+
+MAGENTA = (230, 40, 230)
+RED = (220, 35, 35)
+
+
+def _scene(shifts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """O_t and N×T frames: a magenta 6×6 square moved by ``shifts`` [N, T, 2] (dx, dy), a static
+    red square, on a textured grey background."""
+    n, t = shifts.shape[:2]
+    g = torch.Generator().manual_seed(0)
+    bg = (100 + torch.randint(0, 20, (48, 48, 1), generator=g)).expand(48, 48, 3)
+    first = bg.clone().to(torch.uint8)
+    first[20:26, 10:16] = torch.tensor(MAGENTA, dtype=torch.uint8)
+    first[30:38, 32:40] = torch.tensor(RED, dtype=torch.uint8)
+    frames = first.expand(n, t, 48, 48, 3).clone()
+    for i in range(n):
+        for j in range(t):
+            dx, dy = shifts[i, j].tolist()
+            frames[i, j, 20:26, 10:16] = first[20:26, 0:6]  # erase (background copy)
+            frames[i, j, 20 + dy : 26 + dy, 10 + dx : 16 + dx] = torch.tensor(
+                MAGENTA, dtype=torch.uint8
+            )
+    return first, frames
+
+
+@pytest.mark.parametrize(
+    "cfg",
+    [
+        TrackerConfig(method="colour"),
+        TrackerConfig(method="colour", stride=2),
+        TrackerConfig(method="ncc"),
+    ],
+)
+def test_boxes_follow_the_moving_and_the_static_object(cfg: TrackerConfig) -> None:
+    shifts = torch.tensor(
+        [[[1, 0], [2, 1], [4, 2]], [[0, -2], [-1, -4], [-2, -6]], [[0, 0], [0, 0], [0, 0]]]
+    )
+    first, frames = _scene(shifts)
+    boxes = torch.tensor([[10.0, 20.0, 15.0, 25.0], [32.0, 30.0, 39.0, 37.0]])
+    colours = [MAGENTA, None]  # the fiducial's colour known, the other one read from O_t
+    out = track_boxes(first, frames, boxes, colours, cfg)
+    assert out.shape == (2, 3, 3, 4)
+    moved = centres(out[0]) - centres(boxes[0])
+    tol = 1.01 if cfg.stride > 1 else 1e-4
+    assert torch.allclose(moved, shifts.to(torch.float32), atol=tol)
+    assert torch.allclose(out[1], boxes[1].expand(3, 3, 4), atol=tol)
+
+
+def test_search_window_bounds_the_motion_per_step() -> None:
+    # the object jumps 20 px at the first step: outside 2 + 3·1 px, so the box stays put
+    shifts = torch.tensor([[[20, 0], [20, 0]]])
+    first, frames = _scene(shifts)
+    boxes = torch.tensor([[10.0, 20.0, 15.0, 25.0]])
+    out = track_boxes(
+        first, frames, boxes, [MAGENTA], TrackerConfig(window_px=2, max_px_per_step=3)
+    )
+    assert torch.allclose(out[0, 0, 0], boxes[0])
+
+
+def test_no_boxes_gives_an_empty_result() -> None:
+    first, frames = _scene(torch.zeros(2, 2, 2, dtype=torch.int64))
+    assert track_boxes(first, frames, torch.zeros(0, 4)).shape == (0, 2, 2, 4)
