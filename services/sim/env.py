@@ -234,6 +234,9 @@ class SimEnv:
         self.robot.drive()  # motor targets are not part of a saved state
         self._version += 1
 
+    def snapshot_count(self) -> int:
+        return len(self._snapshots)
+
     def drop_snapshot(self, snapshot_id: int) -> None:
         if self._snapshots.pop(snapshot_id, None) is not None:
             self.world.client.removeState(snapshot_id)

@@ -57,10 +57,16 @@ class Task(ABC):
         self.achieved = 0  # sub-goals achieved so far (latched)
         self.start: dict[str, np.ndarray] = {}
 
+    n_subgoals: ClassVar[int] = 1
+
+    @classmethod
+    def vocabulary_classes(cls) -> list[str]:
+        """The vocabulary classes that appear in this task's scene."""
+        return list(VOCABULARY["tasks"][cls.name])
+
     @property
     def classes(self) -> list[str]:
-        """The vocabulary classes that appear in this task's scene."""
-        return list(VOCABULARY["tasks"][self.name])
+        return self.vocabulary_classes()
 
     # -- to implement --------------------------------------------------------------------------
     @abstractmethod

@@ -25,6 +25,7 @@ ON_PLATE_RADIUS_M = 0.06
 @register
 class LongHorizon(Task):
     name = "long_horizon"
+    n_subgoals = 2
     step_limit = 200
     templates = (
         "put the peach on the plate and clean the table",

@@ -28,6 +28,7 @@ def bowl_shapes(radius: float, wall_h: float, walls: int) -> list[dict[str, obje
 @register
 class PutInBowl(Task):
     name = "put_in_bowl"
+    n_subgoals = 2
     step_limit = 80
     templates = (
         "put the cube in the bowl",

@@ -103,6 +103,7 @@ def wipe_legs(task: Task, spill: Spill) -> list[Waypoint]:
 @register
 class WipeSpill(Task):
     name = "wipe_spill"
+    n_subgoals = 2
     step_limit = 120
     templates = (
         "wipe the spill with the towel",

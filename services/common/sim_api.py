@@ -1,0 +1,227 @@
+"""Wire contracts of the sim service's REST API and :class:`SimClient`, its typed async client.
+
+Endpoints (see docs/sim.md): ``GET /tasks``, ``POST /envs``, ``GET /envs/{id}``,
+``POST /envs/{id}/step``, ``GET /envs/{id}/observation``, ``GET /envs/{id}/goal``,
+``POST /envs/{id}/snapshot``, ``POST /envs/{id}/restore``, ``POST /envs/{id}/rollout``
+(binary ``.npz`` in and out), ``GET /envs/{id}/ground_truth`` (evaluation only),
+``DELETE /envs/{id}``.
+"""
+
+from __future__ import annotations
+
+from types import TracebackType
+from typing import Any, Literal
+
+import httpx
+import numpy as np
+from pydantic import Field
+
+from services.common import codecs
+from services.common.http import make_client
+from services.common.schemas import ACTION_DIM, Action, Box, Observation, Strict, TaskSpec, Vec3
+
+MAX_SIDE_PX = 512
+
+
+class ActionLimits(Strict):
+    """What the sim clips each action to; a planner clips its samples to the same numbers."""
+
+    max_step_m: float = Field(description="largest translation per step (norm of dx, dy, dz)")
+    max_rot_rad: float = Field(description="largest rotation per step (norm of rx, ry, rz)")
+    max_tilt_rad: float = Field(description="largest angle between the tool axis and straight down")
+    workspace_min_m: Vec3 = Field(description="end-effector box, lower corner, world frame")
+    workspace_max_m: Vec3 = Field(description="end-effector box, upper corner, world frame")
+    gripper_threshold: float = Field(default=0.5, description="g >= this closes the gripper")
+    control_hz: float = Field(description="actions per simulated second")
+
+
+class TaskInfo(Strict):
+    name: str
+    classes: list[str] = Field(description="vocabulary classes in the scene (+ gripper)")
+    step_limit: int
+    subgoals: int = Field(description="number of ordered sub-goals")
+    instruction_templates: list[str]
+
+
+class TasksResponse(Strict):
+    tasks: list[TaskInfo]
+    limits: ActionLimits
+    action_dim: int = ACTION_DIM
+
+
+class CreateEnvRequest(Strict):
+    task: str = Field(min_length=1, max_length=64, examples=["put_in_bowl"])
+    seed: int = Field(default=0, ge=0, le=2**31 - 1)
+    width: int = Field(default=128, ge=8, le=MAX_SIDE_PX)
+    height: int = Field(default=128, ge=8, le=MAX_SIDE_PX)
+
+
+class StepInfo(Strict):
+    success: bool
+    interference_moved: bool
+    subgoals_achieved: int = Field(ge=0)
+    subgoals_total: int = Field(ge=1)
+    subgoal_progress: float = Field(ge=0.0, le=1.0, description="subgoals_achieved / total")
+    step: int = Field(ge=0)
+    truncated: bool = Field(default=False, description="step limit reached without success")
+    clipped: dict[str, bool] = Field(
+        default_factory=dict,
+        description="translation, rotation, workspace, tilt, gripper: what the sim clipped",
+    )
+
+
+class EnvCreated(Strict):
+    env_id: str
+    task: TaskSpec
+    observation: Observation
+    step_limit: int
+    limits: ActionLimits
+
+
+class EnvStatus(Strict):
+    env_id: str
+    task: str
+    seed: int
+    instruction: str
+    width: int
+    height: int
+    step: int
+    step_limit: int
+    done: bool
+    info: StepInfo
+    snapshots: int
+
+
+class StepRequest(Strict):
+    action: Action
+
+
+class StepResponse(Strict):
+    observation: Observation
+    reward: float = Field(description="1 on success, else 0")
+    done: bool
+    info: StepInfo
+
+
+class SnapshotResponse(Strict):
+    snapshot_id: int
+
+
+class RestoreRequest(Strict):
+    snapshot_id: int
+
+
+class GroundTruth(Strict):
+    """Simulator state, for evaluation only: never an input to a planner under test."""
+
+    evaluation_only: Literal[True] = True
+    boxes: dict[str, Box] = Field(description="per class, from the segmentation mask")
+    positions_m: dict[str, Vec3] = Field(description="per class, world frame")
+    ee_position_m: Vec3
+    width: int
+    height: int
+    info: StepInfo
+
+
+class SimError(Exception):
+    """A non-2xx answer of the sim service, with its problem+json body."""
+
+    def __init__(self, status: int, problem: dict[str, Any]) -> None:
+        super().__init__(f"sim answered {status}: {problem.get('detail')}")
+        self.status = status
+        self.problem = problem
+
+
+class SimClient:
+    """Typed async client of the sim service (``async with SimClient(url) as sim: ...``)."""
+
+    def __init__(
+        self,
+        base_url: str,
+        timeout_s: float = 60.0,
+        retries: int = 2,
+        transport: httpx.AsyncBaseTransport | None = None,
+    ) -> None:
+        self.http = make_client(base_url, timeout_s=timeout_s, retries=retries, transport=transport)
+
+    async def __aenter__(self) -> SimClient:
+        return self
+
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        await self.aclose()
+
+    async def aclose(self) -> None:
+        await self.http.aclose()
+
+    async def _call(self, method: str, path: str, **kw: Any) -> httpx.Response:
+        r = await self.http.request(method, path, **kw)
+        if r.status_code >= 400:
+            try:
+                body: dict[str, Any] = r.json()
+            except ValueError:
+                body = {"status": r.status_code, "detail": r.text[:500]}
+            raise SimError(r.status_code, body)
+        return r
+
+    async def tasks(self) -> TasksResponse:
+        return TasksResponse.model_validate((await self._call("GET", "/tasks")).json())
+
+    async def create(
+        self, task: str, seed: int = 0, width: int = 128, height: int = 128
+    ) -> EnvCreated:
+        req = CreateEnvRequest(task=task, seed=seed, width=width, height=height)
+        r = await self._call("POST", "/envs", json=req.model_dump())
+        return EnvCreated.model_validate(r.json())
+
+    async def status(self, env_id: str) -> EnvStatus:
+        return EnvStatus.model_validate((await self._call("GET", f"/envs/{env_id}")).json())
+
+    async def step(self, env_id: str, action: np.ndarray | list[float] | Action) -> StepResponse:
+        a = action if isinstance(action, Action) else Action.from_array(np.asarray(action))
+        body = StepRequest(action=a).model_dump(mode="json")
+        r = await self._call("POST", f"/envs/{env_id}/step", json=body)
+        return StepResponse.model_validate(r.json())
+
+    async def observation(self, env_id: str) -> Observation:
+        r = await self._call("GET", f"/envs/{env_id}/observation")
+        return Observation.model_validate(r.json())
+
+    async def goal(self, env_id: str) -> TaskSpec:
+        return TaskSpec.model_validate((await self._call("GET", f"/envs/{env_id}/goal")).json())
+
+    async def snapshot(self, env_id: str) -> int:
+        r = await self._call("POST", f"/envs/{env_id}/snapshot")
+        return SnapshotResponse.model_validate(r.json()).snapshot_id
+
+    async def restore(self, env_id: str, snapshot_id: int) -> Observation:
+        body = RestoreRequest(snapshot_id=snapshot_id).model_dump()
+        r = await self._call("POST", f"/envs/{env_id}/restore", json=body)
+        return Observation.model_validate(r.json())
+
+    async def rollout(
+        self, env_id: str, actions: np.ndarray, width: int = 64, height: int = 64
+    ) -> np.ndarray:
+        """Oracle frames uint8 [N, T, H, W, 3] of ``actions`` [N, T, 7]; the env state is kept."""
+        a = np.ascontiguousarray(actions, dtype=np.float32)
+        r = await self._call(
+            "POST",
+            f"/envs/{env_id}/rollout",
+            params={"width": width, "height": height},
+            content=codecs.encode_tensors({"actions": a}),
+            headers={"content-type": codecs.NPZ_MEDIA_TYPE},
+        )
+        n, t = a.shape[:2]
+        spec = {"frames": (np.uint8, (n, t, height, width, 3))}
+        return codecs.decode_tensors(r.content, spec)["frames"]
+
+    async def ground_truth(self, env_id: str) -> GroundTruth:
+        r = await self._call("GET", f"/envs/{env_id}/ground_truth")
+        return GroundTruth.model_validate(r.json())
+
+    async def delete(self, env_id: str) -> None:
+        await self._call("DELETE", f"/envs/{env_id}")

@@ -1,0 +1,89 @@
+"""The environments a sim process holds: ids, per-env locks, a cap, blocking work in threads."""
+
+from __future__ import annotations
+
+import asyncio
+import secrets
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, TypeVar
+
+import anyio.to_thread
+
+from services.sim.env import SimEnv
+
+T = TypeVar("T")
+
+
+class EnvNotFound(KeyError):
+    pass
+
+
+class TooManyEnvs(RuntimeError):
+    pass
+
+
+@dataclass
+class Entry:
+    env: SimEnv
+    lock: asyncio.Lock = field(default_factory=asyncio.Lock)
+    done: bool = False
+    closed: bool = False
+
+
+class EnvStore:
+    """Each env is used by one request at a time (its lock); pybullet work runs off the loop."""
+
+    def __init__(self, max_envs: int, factory: Callable[..., SimEnv]) -> None:
+        self.max_envs = max_envs
+        self.factory = factory
+        self.entries: dict[str, Entry] = {}
+        self._reserved = 0  # creations in flight count against the cap
+
+    def __len__(self) -> int:
+        return len(self.entries)
+
+    async def create(self, **kw: Any) -> tuple[str, Entry]:
+        if len(self.entries) + self._reserved >= self.max_envs:
+            raise TooManyEnvs(
+                f"this sim holds {len(self.entries)} of at most {self.max_envs} environments; "
+                "delete one (DELETE /envs/{id}) or raise SIM_MAX_ENVS"
+            )
+        self._reserved += 1
+        try:
+            env = await anyio.to_thread.run_sync(lambda: self.factory(**kw))
+        finally:
+            self._reserved -= 1
+        env_id = secrets.token_hex(8)
+        entry = Entry(env)
+        self.entries[env_id] = entry
+        return env_id, entry
+
+    def get_or_none(self, env_id: str) -> Entry | None:
+        entry = self.entries.get(env_id)
+        return None if entry is None or entry.closed else entry
+
+    def get(self, env_id: str) -> Entry:
+        entry = self.entries.get(env_id)
+        if entry is None or entry.closed:
+            raise EnvNotFound(f"no environment {env_id!r} (never created, or deleted)")
+        return entry
+
+    async def run(self, env_id: str, fn: Callable[[SimEnv], T]) -> T:
+        """Run ``fn(env)`` in a worker thread while holding the env's lock."""
+        entry = self.get(env_id)
+        async with entry.lock:
+            if entry.closed:  # deleted while this request waited for the lock
+                raise EnvNotFound(f"no environment {env_id!r} (deleted)")
+            return await anyio.to_thread.run_sync(lambda: fn(entry.env))
+
+    async def delete(self, env_id: str) -> None:
+        entry = self.get(env_id)
+        async with entry.lock:
+            entry.closed = True
+            self.entries.pop(env_id, None)
+            await anyio.to_thread.run_sync(entry.env.close)
+
+    async def close_all(self) -> None:
+        for env_id in list(self.entries):
+            await self.delete(env_id)
