@@ -1,21 +1,135 @@
-"""FastAPI app of the vlm_gateway service."""
+"""FastAPI app of the vlm_gateway service: one POST route per prompt of the paper."""
 
 from __future__ import annotations
 
-from fastapi import FastAPI
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from typing import Annotated
 
+from fastapi import APIRouter, FastAPI, Header, Request, Response
+
+from services.common.gateway_api import (
+    DecomposeRequest,
+    DecomposeResponse,
+    DetectRequest,
+    DetectResponse,
+    DirectionRequest,
+    DirectionResponse,
+    GatewayRequest,
+    LocalizeRequest,
+    LocalizeResponse,
+    SwitchRequest,
+    SwitchResponse,
+)
+from services.common.schemas import Problem
 from services.common.service import create_service_app
+from services.common.settings import ServiceURLs
+from services.vlm_gateway.cache import LRUStore, RedisStore, Store
+from services.vlm_gateway.gateway import Gateway
 from services.vlm_gateway.settings import GatewaySettings
 
 DESCRIPTION = (
-    "VLM gateway: the paper's prompts over OpenAI/Qwen/DINO-X/local backends, cached in Redis."
+    "VLM gateway: the paper's prompts (φs direction, φC localize, φD switch, decompose, detect) "
+    "over OpenAI/Qwen/DINO-X/local/oracle backends, cached in Redis or in process."
 )
+CacheControl = Annotated[str, Header(description="no-cache: skip lookup; no-store: no cache")]
+ERRORS: dict[int | str, dict[str, object]] = {
+    s: {"model": Problem, "description": d}
+    for s, d in {
+        413: "image too large (bytes or pixels)",
+        422: "invalid input (image does not decode, unknown backend, text too long)",
+        502: "upstream failed or answered invalid output",
+        503: "missing API key, circuit open or upstream rate limit",
+        504: "upstream timed out",
+    }.items()
+}
+router = APIRouter(prefix="/v1", tags=["vlm"], responses=ERRORS)
 
 
-def create_app(settings: GatewaySettings | None = None) -> FastAPI:
+async def _answer(request: Request, endpoint: str, req: GatewayRequest, cc: str) -> Response:
+    gw: Gateway = request.app.state.gateway
+    return Response(await gw.handle(endpoint, req, cc), media_type="application/json")
+
+
+@router.post("/direction", response_model=DirectionResponse)
+async def direction(
+    request: Request, req: DirectionRequest, cache_control: CacheControl = ""
+) -> Response:
+    """φs (paper Eq. 1): per-axis direction {-1,0,1} of dx..rz and the gripper g."""
+    return await _answer(request, "direction", req, cache_control)
+
+
+@router.post("/localize", response_model=LocalizeResponse)
+async def localize(
+    request: Request, req: LocalizeRequest, cache_control: CacheControl = ""
+) -> Response:
+    """φC (paper Eq. 10): boxes of the end effector, the next sub-goal and interference objects."""
+    return await _answer(request, "localize", req, cache_control)
+
+
+@router.post("/switch", response_model=SwitchResponse)
+async def switch(
+    request: Request, req: SwitchRequest, cache_control: CacheControl = ""
+) -> Response:
+    """φD (paper Eq. 14): the switcher weight w_D ∈ {0, 0.5, 1} of the pixel cost."""
+    return await _answer(request, "switch", req, cache_control)
+
+
+@router.post("/decompose", response_model=DecomposeResponse)
+async def decompose(
+    request: Request, req: DecomposeRequest, cache_control: CacheControl = ""
+) -> Response:
+    """A long instruction → ordered sub-tasks {verb, target, destination, avoid}."""
+    return await _answer(request, "decompose", req, cache_control)
+
+
+@router.post("/detect", response_model=DetectResponse)
+async def detect(
+    request: Request, req: DetectRequest, cache_control: CacheControl = ""
+) -> Response:
+    """Open-vocabulary detection: "red cube . blue bowl" → scored boxes."""
+    return await _answer(request, "detect", req, cache_control)
+
+
+def create_app(settings: GatewaySettings | None = None, redis_url: str | None = "") -> FastAPI:
+    """``redis_url=""`` (default) reads ``REDIS_URL``; ``None`` forces the in-process cache."""
     settings = settings or GatewaySettings()
-    return create_service_app(
+    url = ServiceURLs().redis_url if redis_url == "" else redis_url
+    holder: dict[str, Store] = {}
+
+    async def cache(app: FastAPI) -> str | None:
+        store = holder.get("store")
+        if store is None:
+            return "not started"
+        reason = await store.ping()
+        # the check's name says which cache serves; Redis down is degraded, still ready
+        cache.__name__ = f"cache_{store.kind}" + ("_unreachable_serving_uncached" if reason else "")
+        return None
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        store: Store
+        if url:
+            store = RedisStore(url, settings.redis_timeout_s, on_error=lambda op: errors(op))
+        else:
+            store = LRUStore(settings.cache_lru_entries)
+        holder["store"] = store
+        gw = Gateway(settings, store, app.state.metrics)
+        app.state.gateway = gw
+        try:
+            yield
+        finally:
+            await gw.aclose()
+
+    def errors(op: str) -> None:
+        app.state.gateway.metrics.cache_errors.labels(op).inc()
+
+    app = create_service_app(
         "vlm_gateway",
         settings,
+        routers=[router],
+        readiness=[cache],
+        lifespan=lifespan,
         description=DESCRIPTION,
     )
+    return app

@@ -1,0 +1,1 @@
+"""Gateway backends, registered by name: openai, qwen, dinox, local, oracle."""

@@ -1,0 +1,103 @@
+"""The backend interface: a *reasoner* answers the paper's prompts, a *locator* finds boxes.
+
+``openai`` and ``qwen`` are both (they answer every prompt, boxes included); ``dinox``,
+``local`` and ``oracle`` are locators, paired with the rule-based reasoner of :mod:`rules`.
+A chain ``"a>b"`` lets reasoner ``a`` name the targets and locator ``b`` localise them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+from pydantic import BaseModel
+
+from services.common.gateway_api import GatewayRequest
+from services.common.geometry import Camera
+from services.common.schemas import Box
+
+
+@dataclass
+class Prepared:
+    """A request with its images decoded once (the cache key hashes these bytes)."""
+
+    req: GatewayRequest
+    endpoint: str
+    image: np.ndarray | None = None
+    image_png: bytes | None = None
+    goal: np.ndarray | None = None
+    goal_png: bytes | None = None
+    depth: np.ndarray | None = None
+    camera: Camera | None = None
+    achieved: list[str] = field(default_factory=list)
+    hints: dict[str, bool | int | float | str] = field(default_factory=dict)
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(width, height) of the observation."""
+        if self.image is None:
+            return (0, 0)
+        return int(self.image.shape[1]), int(self.image.shape[0])
+
+
+@dataclass
+class Answer:
+    """A backend's validated answer and how it was obtained."""
+
+    result: BaseModel
+    raw: str
+    model: str
+    prompt_id: str
+    prompt_version: int
+
+
+@dataclass
+class Detected:
+    box: Box
+    mask: np.ndarray | None = None  # H×W bool when the locator segments
+
+
+@dataclass
+class Located:
+    """Boxes for requested phrases (in request order) plus the raw upstream text."""
+
+    found: dict[str, list[Detected]]
+    raw: str
+    model: str
+    prompt_id: str
+    prompt_version: int
+
+
+class Backend(Protocol):
+    name: str
+    model: str
+    reasons: bool
+    """Answers the full prompts (direction, localize, switch, decompose, name_targets)."""
+
+    def fingerprint(self, endpoint: str) -> str:
+        """Model, prompt id+version and decoding parameters: part of the cache key."""
+        ...
+
+    async def locate(self, p: Prepared, phrases: list[str], threshold: float) -> Located:
+        """Boxes of each phrase in the observation."""
+        ...
+
+    async def ask(self, prompt_id: str, p: Prepared, values: dict[str, str]) -> Answer:
+        """Answer one prompt template (reasoners only)."""
+        ...
+
+    async def aclose(self) -> None: ...
+
+
+BackendFactory = Callable[[Any], Backend]
+BACKENDS: dict[str, BackendFactory] = {}
+
+
+def register(name: str) -> Callable[[BackendFactory], BackendFactory]:
+    def deco(factory: BackendFactory) -> BackendFactory:
+        BACKENDS[name] = factory
+        return factory
+
+    return deco

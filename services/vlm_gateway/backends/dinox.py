@@ -1,0 +1,152 @@
+"""``dinox``: the DINO-X cloud detection API — submit a task, poll its status with a deadline.
+
+``POST /v2/task/dinox/detection`` (header ``Token``) → ``task_uuid``; ``GET
+/v2/task_status/{uuid}`` until ``success`` or ``failed``; boxes in absolute pixels.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import time
+from typing import Any
+
+import httpx
+import orjson
+
+from services.common.http import make_client
+from services.common.schemas import Box
+from services.vlm_gateway.backends.base import Detected, Located, Prepared, register
+from services.vlm_gateway.backends.openai import _match_phrase, data_url
+from services.vlm_gateway.reliability import (
+    CircuitBreaker,
+    MissingKeyError,
+    RetryPolicy,
+    UpstreamError,
+    call_with_retries,
+    classify_exception,
+    classify_response,
+)
+from services.vlm_gateway.settings import GatewaySettings
+
+
+def _data(body: Any) -> dict[str, Any]:
+    """The API wraps answers as ``{"code": 0, "msg": .., "data": {...}}``."""
+    if isinstance(body, dict) and isinstance(body.get("data"), dict):
+        return body["data"]
+    return body if isinstance(body, dict) else {}
+
+
+class DinoXBackend:
+    name = "dinox"
+    reasons = False
+
+    def __init__(self, settings: GatewaySettings) -> None:
+        self.settings = settings
+        self.model = settings.dinox_model
+        self.policy = RetryPolicy(
+            settings.upstream_retries,
+            settings.upstream_backoff_s,
+            settings.upstream_max_backoff_s,
+            settings.upstream_max_retry_after_s,
+        )
+        self.breaker = CircuitBreaker(
+            self.name, settings.breaker_threshold, settings.breaker_reset_s
+        )
+        self.client = make_client(
+            settings.dinox_base_url.rstrip("/"), timeout_s=settings.upstream_timeout_s, retries=0
+        )
+        self.on_call: Any = lambda kind, seconds: None
+
+    def fingerprint(self, endpoint: str) -> str:
+        s = self.settings
+        return f"dinox|{s.dinox_base_url}|{self.model}|iou={s.dinox_iou_threshold}"
+
+    async def _request(
+        self, method: str, url: str, headers: dict[str, str], **kw: Any
+    ) -> dict[str, Any]:
+        async def once() -> dict[str, Any]:
+            t0 = time.perf_counter()
+            try:
+                r = await self.client.request(method, url, headers=headers, **kw)
+            except httpx.HTTPError as e:
+                self.on_call("error", time.perf_counter() - t0)
+                raise classify_exception(e, self.name) from e
+            self.on_call("ok" if r.status_code < 300 else "error", time.perf_counter() - t0)
+            err = classify_response(r, self.name)
+            if err is not None:
+                raise err
+            try:
+                body = r.json()
+            except ValueError as e:
+                raise UpstreamError("bad_output", f"{self.name}: answer is not JSON") from e
+            if isinstance(body, dict) and body.get("code") not in (None, 0):
+                raise UpstreamError(
+                    "client", f"{self.name}: API error {body.get('code')}: {body.get('msg')}"
+                )
+            return _data(body)
+
+        return await call_with_retries(once, self.policy, self.breaker)
+
+    async def locate(self, p: Prepared, phrases: list[str], threshold: float) -> Located:
+        key = os.environ.get(self.settings.dinox_key_env)
+        if not key:
+            raise MissingKeyError(self.settings.dinox_key_env, self.name)
+        assert p.image_png is not None
+        headers = {"Token": key}
+        body = {
+            "model": self.model,
+            "image": data_url(p.image_png),
+            "prompt": {"type": "text", "text": ".".join(phrases)},
+            "targets": ["bbox"],
+            "bbox_threshold": threshold,
+            "iou_threshold": self.settings.dinox_iou_threshold,
+        }
+        submitted = await self._request("POST", "/v2/task/dinox/detection", headers, json=body)
+        uuid = submitted.get("task_uuid")
+        if not isinstance(uuid, str) or not uuid:
+            raise UpstreamError("bad_output", f"{self.name}: no task_uuid in the submit answer")
+        deadline = time.monotonic() + self.settings.dinox_deadline_s
+        while True:
+            status = await self._request("GET", f"/v2/task_status/{uuid}", headers)
+            state = status.get("status")
+            if state == "success":
+                break
+            if state == "failed":
+                raise UpstreamError("server", f"{self.name}: task failed: {status.get('error')}")
+            if time.monotonic() + self.settings.dinox_poll_s > deadline:
+                raise UpstreamError(
+                    "timeout",
+                    f"{self.name}: task not done after {self.settings.dinox_deadline_s:.0f} s",
+                    504,
+                )
+            await asyncio.sleep(self.settings.dinox_poll_s)
+        w, h = p.size
+        found: dict[str, list[Detected]] = {ph: [] for ph in phrases}
+        objects = (status.get("result") or {}).get("objects") or []
+        for obj in objects:
+            ph = _match_phrase(str(obj.get("category", "")), phrases)
+            bbox = obj.get("bbox")
+            score = float(obj.get("score", 0.0))
+            if ph is None or not isinstance(bbox, list) or len(bbox) != 4 or score < threshold:
+                continue
+            x1, y1, x2, y2 = (float(v) for v in bbox)
+            box = Box(
+                x1=min(max(x1, 0), w),
+                y1=min(max(y1, 0), h),
+                x2=min(max(x2, 0), w),
+                y2=min(max(y2, 0), h),
+                label=ph,
+                score=min(1.0, max(0.0, score)),
+            )
+            found[ph].append(Detected(box))
+        return Located(found, orjson.dumps(objects).decode(), self.model, "dinox-detection", 1)
+
+    async def ask(self, prompt_id: str, p: Prepared, values: dict[str, str]) -> Any:
+        raise UpstreamError("client", "dinox only detects; chain it after a reasoner", 422)
+
+    async def aclose(self) -> None:
+        await self.client.aclose()
+
+
+register("dinox")(DinoXBackend)

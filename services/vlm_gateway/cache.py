@@ -1,0 +1,177 @@
+"""Response cache: Redis (shared by replicas) or an in-process LRU, with single-flight.
+
+The key is a sha256 over everything that can change an answer (see :func:`cache_key`), so the
+same frame with another instruction, prompt version or model never collides, and a base64 text
+difference that decodes to the same pixels still hits. When Redis fails the gateway keeps
+answering, uncached, and counts the errors.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import hashlib
+import logging
+import time
+from collections import OrderedDict
+from collections.abc import Awaitable, Callable, Iterable
+from typing import Protocol
+
+import redis.asyncio as aioredis
+from redis.exceptions import RedisError
+
+log = logging.getLogger(__name__)
+
+
+def cache_key(namespace: str, parts: Iterable[bytes | str]) -> str:
+    """``<namespace>:<sha256>``; each part is length-prefixed so boundaries cannot shift."""
+    h = hashlib.sha256()
+    for part in parts:
+        b = part.encode() if isinstance(part, str) else part
+        h.update(len(b).to_bytes(8, "big"))
+        h.update(b)
+    return f"{namespace}:{h.hexdigest()}"
+
+
+class Store(Protocol):
+    kind: str
+
+    async def get(self, key: str) -> bytes | None: ...
+
+    async def set(self, key: str, value: bytes, ttl_s: float) -> None: ...
+
+    async def ping(self) -> str | None: ...
+
+    async def aclose(self) -> None: ...
+
+
+class LRUStore:
+    """In-process LRU with per-entry expiry (used when no Redis is configured)."""
+
+    kind = "in-process"
+
+    def __init__(self, max_entries: int = 4096) -> None:
+        self.max_entries = max_entries
+        self._data: OrderedDict[str, tuple[float, bytes]] = OrderedDict()
+
+    async def get(self, key: str) -> bytes | None:
+        item = self._data.get(key)
+        if item is None:
+            return None
+        expires, value = item
+        if time.monotonic() >= expires:
+            del self._data[key]
+            return None
+        self._data.move_to_end(key)
+        return value
+
+    async def set(self, key: str, value: bytes, ttl_s: float) -> None:
+        self._data[key] = (time.monotonic() + ttl_s, value)
+        self._data.move_to_end(key)
+        while len(self._data) > self.max_entries:
+            self._data.popitem(last=False)
+
+    async def ping(self) -> str | None:
+        return None
+
+    async def aclose(self) -> None:
+        self._data.clear()
+
+
+class RedisStore:
+    """Redis with short socket timeouts: a dead Redis costs milliseconds, not a hang."""
+
+    kind = "redis"
+
+    def __init__(
+        self,
+        url: str,
+        timeout_s: float = 0.25,
+        on_error: Callable[[str], None] | None = None,
+    ) -> None:
+        self._redis = aioredis.Redis.from_url(
+            url,
+            socket_timeout=timeout_s,
+            socket_connect_timeout=timeout_s,
+            retry_on_timeout=False,
+        )
+        self._on_error = on_error or (lambda op: None)
+
+    def _failed(self, op: str, e: Exception) -> None:
+        log.warning("redis %s failed; serving uncached", op, extra={"why": type(e).__name__})
+        self._on_error(op)
+
+    async def get(self, key: str) -> bytes | None:
+        try:
+            value = await self._redis.get(key)
+        except (RedisError, OSError) as e:
+            self._failed("get", e)
+            return None
+        return value if isinstance(value, bytes) else None
+
+    async def set(self, key: str, value: bytes, ttl_s: float) -> None:
+        try:
+            await self._redis.set(key, value, px=max(1, int(ttl_s * 1000)))
+        except (RedisError, OSError) as e:
+            self._failed("set", e)
+
+    async def ping(self) -> str | None:
+        try:
+            await self._redis.ping()
+        except (RedisError, OSError) as e:
+            return f"redis unreachable ({type(e).__name__}); serving uncached"
+        return None
+
+    async def aclose(self) -> None:
+        await self._redis.aclose()
+
+
+class SingleFlightCache:
+    """Cache lookups plus single-flight: concurrent identical misses share one computation."""
+
+    def __init__(self, store: Store, ttl_s: float) -> None:
+        self.store = store
+        self.ttl_s = ttl_s
+        self._inflight: dict[str, asyncio.Future[bytes]] = {}
+
+    async def get_or_compute(
+        self,
+        key: str,
+        compute: Callable[[], Awaitable[tuple[bytes, bool]]],
+        read: bool = True,
+        write: bool = True,
+    ) -> tuple[bytes, bool]:
+        """(value, hit). ``compute`` gives (value, cacheable); ``read=False`` is ``no-cache``,
+        ``write=False`` as well is ``no-store``."""
+        if read:
+            cached = await self.store.get(key)
+            if cached is not None:
+                return cached, True
+            shared = self._inflight.get(key)
+            if shared is not None:
+                return await asyncio.shield(shared), True
+        if not read:
+            return await self._compute_and_store(key, compute, write), False
+        future: asyncio.Future[bytes] = asyncio.get_running_loop().create_future()
+        self._inflight[key] = future
+        try:
+            value = await self._compute_and_store(key, compute, write)
+        except asyncio.CancelledError:
+            future.cancel()
+            raise
+        except BaseException as e:
+            future.set_exception(e)
+            future.exception()  # followers re-raise it; mark it retrieved for the leader
+            raise
+        else:
+            future.set_result(value)
+            return value, False
+        finally:
+            self._inflight.pop(key, None)
+
+    async def _compute_and_store(
+        self, key: str, compute: Callable[[], Awaitable[tuple[bytes, bool]]], write: bool
+    ) -> bytes:
+        value, cacheable = await compute()
+        if write and cacheable:
+            await self.store.set(key, value, self.ttl_s)
+        return value

@@ -1,0 +1,273 @@
+"""Endpoint handlers: how each prompt is answered by a reasoner, a chain, or the local rules."""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Awaitable, Callable
+from typing import TYPE_CHECKING, Any
+
+import orjson
+
+from services.common.gateway_api import (
+    DecomposeResult,
+    DetectRequest,
+    DetectResult,
+    LocalizeResult,
+    SubTask,
+    SwitchResult,
+)
+from services.common.problems import ProblemError
+from services.common.schemas import Box
+from services.vlm_gateway import rules
+from services.vlm_gateway.backends.base import Answer, Located, Prepared
+from services.vlm_gateway.backends.openai import LocalizeOut, NamesOut, OpenAIBackend
+from services.vlm_gateway.prepare import centre_3d
+from services.vlm_gateway.prompts import describe_axes
+from services.vlm_gateway.rules import RULES_ID, RULES_VERSION
+from services.vlm_gateway.scene import GRIPPER, parse_instruction
+
+if TYPE_CHECKING:
+    from services.vlm_gateway.gateway import Gateway, Spec
+
+Body = dict[str, Any]
+Handler = Callable[["Gateway", "Spec", Prepared], Awaitable[Body]]
+HANDLERS: dict[str, Handler] = {}
+
+
+def handler(name: str) -> Callable[[Handler], Handler]:
+    def deco(fn: Handler) -> Handler:
+        HANDLERS[name] = fn
+        return fn
+
+    return deco
+
+
+def _body(result: Any, raw: str, model: str, prompt_id: str, version: int) -> Body:
+    return {
+        "result": result.model_dump(mode="json"),
+        "raw": raw,
+        "model": model,
+        "prompt_id": prompt_id,
+        "prompt_version": version,
+    }
+
+
+def _from_answer(a: Answer) -> Body:
+    return _body(a.result, a.raw, a.model, a.prompt_id, a.prompt_version)
+
+
+def prompt_values(gw: Gateway, p: Prepared) -> dict[str, str]:
+    """The ``$name`` values every template may use."""
+    done = [*p.achieved, *(f"{k}={v}" for k, v in p.hints.items())]
+    return {
+        "instruction": p.req.instruction or "(see the goal image)",
+        "goal_sentence": " The second image is the goal image G." if p.goal_png else "",
+        "achieved_sentence": f"Already achieved: {'; '.join(done)}." if done else "",
+        "axes": describe_axes(p.camera.world_T_cam if p.camera else None),
+        "image_sentence": "The image shows the scene." if p.image_png else "",
+    }
+
+
+def display(gw: Gateway, cls: str) -> str:
+    """A detector-friendly phrase for a class (its longest synonym; "gripper" for the hand)."""
+    if cls == GRIPPER or ":" in cls:
+        return cls.partition(":")[0].replace("_", " ")
+    return max(gw.vocab.classes[cls].synonyms, key=len)
+
+
+def _plan(gw: Gateway, p: Prepared) -> tuple[str | None, list[SubTask]]:
+    task, subtasks = parse_instruction(p.req.instruction, gw.vocab, p.req.task)
+    if not subtasks:
+        raise ProblemError(
+            422,
+            "the instruction names no object of the scene vocabulary "
+            f"({', '.join(c for c in gw.vocab.classes if c != GRIPPER)})",
+        )
+    return task, subtasks
+
+
+def _start_index(gw: Gateway, p: Prepared, subtasks: list[SubTask]) -> int:
+    """First sub-task not reported achieved (an index, or "pick peach"-style text)."""
+    if p.req.subtask_index is not None:
+        return min(p.req.subtask_index, len(subtasks) - 1)
+    start = 0
+    for item in p.achieved:
+        if item.strip().isdigit():
+            start = max(start, int(item) + 1)
+            continue
+        cls = gw.vocab.resolve(item, tuple(gw.vocab.classes))
+        for i, t in enumerate(subtasks):
+            if t.verb in item.lower() and cls in (t.target, t.destination):
+                start = max(start, i + 1)
+                break
+        else:
+            p.hints.setdefault(item.strip().lower(), True)  # "grasped" → a state hint
+    return min(start, len(subtasks) - 1)
+
+
+async def _scene_state(
+    gw: Gateway, spec: Spec, p: Prepared, classes: list[str]
+) -> tuple[rules.SceneState, Located]:
+    phrases = {display(gw, c): c for c in dict.fromkeys(classes)}
+    loc = await gw.backend(spec.locator).locate(p, list(phrases), 0.25)
+    state = rules.SceneState(boxes={}, hints=dict(p.hints))
+    for ph, dets in loc.found.items():
+        if not dets:
+            continue
+        best = max(dets, key=lambda d: d.box.score)
+        cls = phrases[ph]
+        state.boxes[cls] = best.box.model_copy(update={"label": cls})
+        if p.depth is not None and p.camera is not None:
+            c = centre_3d(best, p.depth, p.camera)
+            if c is not None:
+                state.centres[cls] = c
+    return state, loc
+
+
+async def _rules_localize(
+    gw: Gateway, spec: Spec, p: Prepared
+) -> tuple[LocalizeResult, Located, rules.SceneState]:
+    task, subtasks = _plan(gw, p)
+    scene = gw.vocab.scene(task)
+    involved = {GRIPPER} | {
+        n.partition(":")[0]
+        for t in subtasks
+        for n in (t.target, t.destination or "", *t.avoid)
+        if n
+    }
+    state, loc = await _scene_state(gw, spec, p, [c for c in scene if c in involved])
+    i = rules.current_subtask(subtasks, _start_index(gw, p, subtasks), state, gw.rules)
+    goal = rules.sub_goal_of(subtasks[i])
+    goal_box = rules.region_box(goal, state.boxes)
+    avoid = list(dict.fromkeys(a for t in subtasks for a in t.avoid))
+    wanted = [GRIPPER, goal.partition(":")[0], *avoid]
+    result = LocalizeResult(
+        end_effector=state.boxes.get(GRIPPER),
+        sub_goal=goal_box,
+        sub_goal_name=goal,
+        interference=[state.boxes[a] for a in avoid if a in state.boxes],
+        subtask_index=i,
+        subtask=subtasks[i],
+        num_subtasks=len(subtasks),
+        missing=[w for w in wanted if w not in state.boxes],
+    )
+    loc.raw = orjson.dumps(
+        {"located": orjson.loads(loc.raw), "state": {"subtask_index": i, "hints": state.hints}}
+    ).decode()
+    return result, loc, state
+
+
+@handler("localize")
+async def localize(gw: Gateway, spec: Spec, p: Prepared) -> Body:
+    """φC (Eq. 10): e_t, s_t, I_t."""
+    if spec.reasoner is None:
+        result, loc, _ = await _rules_localize(gw, spec, p)
+        return _body(result, loc.raw, loc.model, RULES_ID, RULES_VERSION)
+    reasoner = gw.backend(spec.reasoner)
+    values = prompt_values(gw, p)
+    if spec.reasoner == spec.locator:
+        a = await reasoner.ask("localize", p, values)
+        out = a.result
+        assert isinstance(out, LocalizeOut) and isinstance(reasoner, OpenAIBackend)
+        ee = reasoner.box(out.end_effector, p.size, GRIPPER) if out.end_effector else None
+        sg = reasoner.box(out.sub_goal, p.size) if out.sub_goal else None
+        result = LocalizeResult(
+            end_effector=ee,
+            sub_goal=sg,
+            sub_goal_name=sg.label if sg else "",
+            interference=[reasoner.box(b, p.size) for b in out.interference],
+            subtask_index=0,
+            num_subtasks=1,
+        )
+        return _body(result, a.raw, a.model, a.prompt_id, a.prompt_version)
+    a = await reasoner.ask("name_targets", p, values)
+    names = a.result
+    assert isinstance(names, NamesOut)
+    phrases = [GRIPPER, names.sub_goal, *names.interference]
+    loc = await gw.backend(spec.locator).locate(p, phrases, 0.25)
+    best = {ph: max(ds, key=lambda d: d.box.score).box for ph, ds in loc.found.items() if ds}
+    result = LocalizeResult(
+        end_effector=best.get(GRIPPER),
+        sub_goal=best.get(names.sub_goal),
+        sub_goal_name=names.sub_goal,
+        interference=[best[n] for n in names.interference if n in best],
+        subtask_index=0,
+        num_subtasks=1,
+        missing=[ph for ph in phrases if ph not in best],
+    )
+    raw = orjson.dumps({"names": a.raw, "boxes": loc.raw}).decode()
+    return _body(result, raw, f"{a.model}>{loc.model}", a.prompt_id, a.prompt_version)
+
+
+@handler("direction")
+async def direction(gw: Gateway, spec: Spec, p: Prepared) -> Body:
+    """φs (Eq. 1): per-axis direction and gripper."""
+    if spec.reasoner is not None and spec.reasoner == spec.locator:
+        return _from_answer(
+            await gw.backend(spec.reasoner).ask("direction", p, prompt_values(gw, p))
+        )
+    if spec.reasoner is None:
+        loc_result, loc, state = await _rules_localize(gw, spec, p)
+        assert loc_result.subtask is not None
+        result = rules.direction(
+            loc_result.subtask, loc_result.sub_goal_name, state, gw.rules, p.camera
+        )
+        return _body(result, loc.raw, loc.model, RULES_ID, RULES_VERSION)
+    a = await gw.backend(spec.reasoner).ask("name_targets", p, prompt_values(gw, p))
+    names = a.result
+    assert isinstance(names, NamesOut)
+    loc = await gw.backend(spec.locator).locate(p, [GRIPPER, names.sub_goal], 0.25)
+    state = rules.SceneState(boxes={})
+    for ph, ds in loc.found.items():
+        if ds:
+            state.boxes[ph] = ds[0].box
+            if p.depth is not None and p.camera is not None:
+                c = centre_3d(ds[0], p.depth, p.camera)
+                if c is not None:
+                    state.centres[ph] = c
+    step = rules.direction(
+        SubTask(verb="reach", target=names.sub_goal), names.sub_goal, state, gw.rules, p.camera
+    )
+    result = step.model_copy(update={"g": names.g})
+    raw = orjson.dumps({"names": a.raw, "boxes": loc.raw}).decode()
+    return _body(result, raw, f"{a.model}>{loc.model}", a.prompt_id, a.prompt_version)
+
+
+@handler("switch")
+async def switch(gw: Gateway, spec: Spec, p: Prepared) -> Body:
+    """φD (Eq. 14): w_D."""
+    if spec.reasoner is not None:
+        return _from_answer(await gw.backend(spec.reasoner).ask("switch", p, prompt_values(gw, p)))
+    loc_result, loc, _ = await _rules_localize(gw, spec, p)
+    _, subtasks = _plan(gw, p)
+    w, why = rules.switch_weight(subtasks, loc_result.subtask_index, p.goal is not None)
+    result = SwitchResult(w_D=w, reason=why)
+    return _body(
+        result, orjson.dumps({"w_D": w, "reason": why}).decode(), loc.model, RULES_ID, RULES_VERSION
+    )
+
+
+@handler("decompose")
+async def decompose(gw: Gateway, spec: Spec, p: Prepared) -> Body:
+    """Long instruction → ordered sub-tasks."""
+    if spec.reasoner is not None:
+        return _from_answer(
+            await gw.backend(spec.reasoner).ask("decompose", p, prompt_values(gw, p))
+        )
+    _, subtasks = _plan(gw, p)
+    result = DecomposeResult(subtasks=subtasks)
+    return _body(result, result.model_dump_json(), "instruction-parser", RULES_ID, RULES_VERSION)
+
+
+@handler("detect")
+async def detect(gw: Gateway, spec: Spec, p: Prepared) -> Body:
+    """Open-vocabulary detection: "red cube . blue bowl" → scored boxes."""
+    req = p.req
+    assert isinstance(req, DetectRequest)
+    phrases = [s.strip() for s in re.split(r"\s*[.;,]\s*", req.prompt) if s.strip()]
+    if not phrases:
+        raise ProblemError(422, 'prompt names no phrase; separate phrases with " . "')
+    loc = await gw.backend(spec.locator).locate(p, phrases, req.box_threshold)
+    boxes: list[Box] = [d.box for ph in phrases for d in loc.found.get(ph, [])]
+    result = DetectResult(boxes=boxes)
+    return _body(result, loc.raw, loc.model, loc.prompt_id, loc.prompt_version)

@@ -1,0 +1,211 @@
+"""The local backend's reasoning: next sub-goal (φC), direction (φs) and switcher (φD) rules.
+
+Inputs are boxes found in the image (by any locator) and, when depth and camera are sent, their
+3-D centres; never simulator state.
+
+* Next sub-goal: start after the sub-tasks the caller reports as achieved, then skip those the
+  image shows done: ``pick X`` is done when X is held (caller hint ``grasped`` or X's centre
+  within ``near_m`` of the gripper), ``reach X`` when the gripper is at X, ``place X → Y`` /
+  ``push X → region`` when X's centre lies inside Y. The sub-goal is X for pick/reach/push
+  and Y for place/wipe/push-to-region.
+* Switcher (w_D of Eq. 14): 1 with a goal image, a single sub-goal and nothing to avoid; 0.5 with a
+  goal image on the last sub-goal of a multi-step task or with interference objects; 0 without a
+  goal image or while intermediate sub-goals remain (the pixel cost would pull the end effector
+  straight to the final state).
+* Direction (Eq. 1): sign of the sub-goal − end-effector offset per world axis (3-D when depth
+  and camera are given, else through the camera's projected axes), with a dead band; the
+  gripper closes at a pick target and opens over a place target.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from services.common.gateway_api import DirectionResult, SubTask
+from services.common.geometry import Camera
+from services.common.schemas import Box
+from services.vlm_gateway.scene import GRIPPER, OFF_TABLE
+
+RULES_ID = "local-rules"
+RULES_VERSION = 1
+"""Bumped when a rule changes (the prompt id/version of answers the rules give)."""
+
+
+@dataclass(frozen=True)
+class RuleParams:
+    near_m: float = 0.06
+    """Object centre this close to the gripper's → held / reached."""
+    deadband_m: float = 0.015
+    """Per-axis offsets smaller than this are 0 in the direction answer."""
+    grasp_m: float = 0.03
+    hover_m: float = 0.08
+    """Height above a pick/place target the end effector travels at."""
+    deadband_px: float = 2.0
+
+
+@dataclass
+class SceneState:
+    boxes: dict[str, Box]
+    centres: dict[str, np.ndarray] = field(default_factory=dict)
+    """World-frame centres (metres), only when depth and camera were sent."""
+    hints: dict[str, bool | int | float | str] = field(default_factory=dict)
+
+
+REGION_FRACTIONS: dict[str, tuple[float, float, float, float]] = {
+    "top_left": (0.0, 0.0, 1 / 3, 1 / 3),
+    "top_right": (2 / 3, 0.0, 1.0, 1 / 3),
+    "bottom_left": (0.0, 2 / 3, 1 / 3, 1.0),
+    "bottom_right": (2 / 3, 2 / 3, 1.0, 1.0),
+    "center": (1 / 3, 1 / 3, 2 / 3, 2 / 3),
+    "top": (1 / 3, 0.0, 2 / 3, 1 / 3),
+    "bottom": (1 / 3, 2 / 3, 2 / 3, 1.0),
+    "left": (0.0, 1 / 3, 1 / 3, 2 / 3),
+    "right": (2 / 3, 1 / 3, 1.0, 2 / 3),
+}
+"""Named board areas as fractions of the board's box as the camera sees it."""
+
+
+def region_box(place: str, boxes: dict[str, Box]) -> Box | None:
+    """A destination's box: a class ("bowl") or a named area of one ("board:top_left")."""
+    name, _, region = place.partition(":")
+    base = boxes.get(name)
+    if base is None or not region:
+        return base
+    fx1, fy1, fx2, fy2 = REGION_FRACTIONS[region]
+    w, h = base.x2 - base.x1, base.y2 - base.y1
+    return Box(
+        x1=base.x1 + fx1 * w,
+        y1=base.y1 + fy1 * h,
+        x2=base.x1 + fx2 * w,
+        y2=base.y1 + fy2 * h,
+        label=place,
+        score=base.score,
+    )
+
+
+def sub_goal_of(task: SubTask) -> str:
+    if task.verb in ("place", "wipe") and task.destination:
+        return task.destination
+    if task.verb == "push" and task.destination and task.destination != OFF_TABLE:
+        return task.destination
+    return task.target
+
+
+def _near(a: str, b: str, s: SceneState, p: RuleParams) -> bool:
+    if a in s.centres and b in s.centres:
+        return float(np.linalg.norm(s.centres[a] - s.centres[b])) < p.near_m
+    ba, bb = s.boxes.get(a), s.boxes.get(b)
+    if ba is None or bb is None:
+        return False
+    (ua, va), (ub, vb) = ba.center, bb.center
+    reach = 0.5 * max(bb.x2 - bb.x1, bb.y2 - bb.y1, ba.x2 - ba.x1, ba.y2 - ba.y1)
+    return float(np.hypot(ua - ub, va - vb)) < reach
+
+
+def _inside(obj: str, place: str, s: SceneState) -> bool:
+    box, dest = s.boxes.get(obj), region_box(place, s.boxes)
+    if box is None or dest is None:
+        return False
+    u, v = box.center
+    return dest.x1 <= u <= dest.x2 and dest.y1 <= v <= dest.y2
+
+
+def _hint(s: SceneState, name: str) -> bool | None:
+    v = s.hints.get(name)
+    return None if v is None else bool(v)
+
+
+def subtask_done(task: SubTask, s: SceneState, p: RuleParams) -> bool:
+    if task.verb == "pick":
+        held = _hint(s, "grasped")
+        return held if held is not None else _near(task.target, GRIPPER, s, p)
+    if task.verb == "reach":
+        return _near(task.target, GRIPPER, s, p)
+    if task.verb in ("place", "push") and task.destination and task.destination != OFF_TABLE:
+        return _inside(task.target, task.destination, s) and not _near(task.target, GRIPPER, s, p)
+    return False  # press / push off / wipe: the last word belongs to the task's success check
+
+
+def current_subtask(subtasks: list[SubTask], start: int, s: SceneState, p: RuleParams) -> int:
+    """Index of the sub-task to work on: after ``start``, skip those the image shows done."""
+    i = min(start, len(subtasks) - 1)
+    while i < len(subtasks) - 1 and subtask_done(subtasks[i], s, p):
+        i += 1
+    return i
+
+
+def switch_weight(subtasks: list[SubTask], index: int, has_goal: bool) -> tuple[float, str]:
+    """w_D ∈ {0, 0.5, 1} (Eq. 14), the rule in this module's docstring."""
+    if not has_goal:
+        return 0.0, "no goal image: the pixel cost is undefined"
+    goals = {sub_goal_of(t) for t in subtasks}
+    avoid = {a for t in subtasks for a in t.avoid}
+    if len(goals) == 1 and not avoid:
+        return 1.0, "single sub-goal and nothing to avoid: the goal image says it all"
+    if len(goals) == 1:
+        return 0.5, "single sub-goal with interference objects: both costs"
+    if index == len(subtasks) - 1:
+        return 0.5, "last sub-goal of a multi-step task: goal image and sub-goal agree"
+    return 0.0, "intermediate sub-goal: the goal image would skip it"
+
+
+def _signs(delta: np.ndarray, deadband: float) -> list[int]:
+    return [int(np.sign(d)) if abs(d) > deadband else 0 for d in delta]
+
+
+def _image_delta_to_world(
+    ee: Box, goal: Box, camera: Camera | None, depth_m: float
+) -> tuple[np.ndarray, float]:
+    """Image offset ee→goal as a world (dx, dy, 0) direction in metres (no depth available)."""
+    du, dv = goal.center[0] - ee.center[0], goal.center[1] - ee.center[1]
+    if camera is None:  # documented default: a camera facing the robot from the front
+        return np.array([dv, du, 0.0]) * 1e-3, 1e-3
+    # ground-plane motion seen at the end effector's pixel: solve [u_x u_y] [dx dy]^T = [du dv]
+    origin = camera.unproject(np.array(ee.center), np.array(depth_m))
+    axes = origin + np.eye(3)[:2] * 0.01
+    (uv0, _), (uvs, _) = camera.project(origin), camera.project(axes)
+    J = (uvs - uv0).T / 0.01  # pixels per metre, 2×2
+    dxy = np.linalg.lstsq(J, np.array([du, dv]), rcond=None)[0]
+    return np.array([dxy[0], dxy[1], 0.0]), 1.0 / max(1e-6, float(np.abs(J).max()))
+
+
+def direction(
+    task: SubTask,
+    goal_name: str,
+    s: SceneState,
+    p: RuleParams,
+    camera: Camera | None,
+    default_depth_m: float = 1.0,
+) -> DirectionResult:
+    """φs (Eq. 1) as a rule: signs of the offset from the end effector to the sub-goal."""
+    close = task.verb in ("place", "wipe") or (
+        task.verb == "pick" and _near(goal_name, GRIPPER, s, p)
+    )
+    ee_box, goal_box = s.boxes.get(GRIPPER), region_box(goal_name, s.boxes)
+    if ee_box is None or goal_box is None:
+        missing = GRIPPER if ee_box is None else goal_name
+        return DirectionResult(
+            dx=0, dy=0, dz=0, g=int(close), target=goal_name, reasoning=f"{missing} not visible"
+        )
+    base = goal_name.partition(":")[0]
+    if GRIPPER in s.centres and base in s.centres and ":" not in goal_name:
+        delta = s.centres[base] - s.centres[GRIPPER]
+        horiz = float(np.hypot(delta[0], delta[1]))
+        if task.verb in ("pick", "place") and horiz > p.near_m:
+            delta[2] += p.hover_m  # travel above the target, descend once over it
+        if task.verb == "pick":
+            close = float(np.linalg.norm(delta)) < p.grasp_m or (_hint(s, "grasped") is True)
+        if task.verb == "place":
+            close = not (horiz < p.grasp_m)  # open once over the destination
+        signs = _signs(delta, p.deadband_m)
+        why = f"3-D offset to {goal_name}: {np.round(delta, 3).tolist()} m"
+    else:
+        depth = float(s.centres[GRIPPER][2]) if GRIPPER in s.centres else default_depth_m
+        delta, m_per_px = _image_delta_to_world(ee_box, goal_box, camera, depth)
+        signs = _signs(delta, p.deadband_px * m_per_px)
+        why = f"image offset to {goal_name} mapped to the ground plane"
+    return DirectionResult(
+        dx=signs[0], dy=signs[1], dz=signs[2], g=int(close), target=goal_name, reasoning=why
+    )
