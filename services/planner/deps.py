@@ -45,7 +45,7 @@ async def call(service: str, awaitable: Awaitable[T], timings: dict[str, float] 
 
 
 def _detail(e: Exception) -> str:
-    body: Any = getattr(e, "body", None)
+    body: Any = getattr(e, "body", None) or getattr(e, "problem", None)
     if isinstance(body, dict):
         return str(body.get("detail") or body.get("title") or body)[:300]
     return str(e)[:300]

@@ -29,7 +29,7 @@ from services.common.gateway_api import (
 from services.common.schemas import Box
 from services.planner import conditional_sampling as cs
 from services.planner.base import EpisodeContext, StepDecision, register_planner
-from services.planner.deps import call
+from services.planner.deps import DependencyError, call
 from services.planner.pixel_cost import pixel_cost
 from services.planner.settings import PlannerSettings
 from services.planner.switcher import switch_costs
@@ -146,9 +146,13 @@ class VLMPC:
             if ctx.env_id is None:
                 raise ValueError("vlmpc-oracle needs a sim environment (env_id)")
             frames = await call(
-                "sim", ctx.clients.sim.rollout(ctx.env_id, actions, size=(size, size)), timings
+                "sim",
+                ctx.clients.sim.rollout(ctx.env_id, actions, width=size, height=size),
+                timings,
             )
         else:
+            if ctx.clients.predictor is None:
+                raise DependencyError("predictor", 503, "no predictor client is configured")
             history = np.stack([resize_rgb(ctx.history.prev_rgb, size), o_t])
             frames = await call(
                 "predictor",

@@ -1,0 +1,174 @@
+"""REST routes of the planner: ``POST /plan`` and the ``/episodes`` resources."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Depends, Request, Response
+
+from services.common.codecs import decode_png
+from services.common.planner_api import (
+    EpisodeCreate,
+    EpisodeStatus,
+    EpisodeTrace,
+    PlanRequest,
+    PlanResponse,
+    StepResult,
+)
+from services.common.problems import ProblemError
+from services.planner.base import Clients, EpisodeContext, History, make_planner
+from services.planner.episodes import Episode, EpisodeStore, episode_settings
+from services.planner.settings import PlannerSettings
+
+router = APIRouter(tags=["planner"])
+ERRORS: dict[int | str, dict[str, Any]] = {
+    s: {"description": d, "content": {"application/problem+json": {}}}
+    for s, d in [
+        (404, "no such episode"),
+        (409, "episode finished or busy"),
+        (422, "invalid request"),
+        (502, "a dependency rejected the request"),
+        (503, "a dependency is down"),
+        (504, "a dependency is too slow"),
+    ]
+}
+
+
+def _store(request: Request) -> EpisodeStore:
+    store: EpisodeStore = request.app.state.store
+    return store
+
+
+def _clients(request: Request) -> Clients:
+    clients: Clients = request.app.state.clients
+    return clients
+
+
+StoreDep = Annotated[EpisodeStore, Depends(_store)]
+ClientsDep = Annotated[Clients, Depends(_clients)]
+
+
+def _episode(store: EpisodeStore, episode_id: str) -> Episode:
+    try:
+        return store.get(episode_id)
+    except KeyError as e:
+        raise ProblemError(404, str(e.args[0])) from None
+
+
+def _status(ep: Episode) -> EpisodeStatus:
+    return EpisodeStatus(
+        id=ep.id,
+        task=ep.task.task,
+        method=ep.method,
+        seed=ep.seed,
+        instruction=ep.task.instruction,
+        env_id=ep.env_id,
+        status=ep.status,
+        done=ep.done,
+        success=ep.success,
+        steps=len(ep.steps),
+        max_steps=ep.max_steps,
+        interference_moved=ep.interference_moved,
+        last_timings=ep.last_timings,
+        outputs=str(ep.out_dir),
+    )
+
+
+@router.post("/plan", responses=ERRORS)
+async def plan(req: PlanRequest, request: Request, clients: ClientsDep) -> PlanResponse:
+    """One planning iteration on a supplied observation and task (stateless)."""
+    base: PlannerSettings = request.app.state.settings
+    try:
+        settings = episode_settings(base, req.params)
+        planner = make_planner(req.method, settings)
+    except (KeyError, ValueError) as e:
+        raise ProblemError(422, str(e.args[0])) from None
+    rgb = req.observation.rgb_array()
+    prev = decode_png(req.previous_rgb, channels=3) if req.previous_rgb else rgb
+    if prev.shape != rgb.shape:
+        raise ProblemError(422, "previous_rgb must have the observation's size")
+    past = [a.as_array() for a in req.past_actions]
+    history = History.initial(rgb)
+    history.prev_rgb = prev
+    if past:
+        history = History(prev_rgb=prev, past_actions=history.advanced(prev, past).past_actions)
+    ctx = EpisodeContext.from_observation(
+        req.observation, req.task, clients, settings, seed=req.seed, history=history,
+        env_id=req.env_id, state=dict(req.state),
+    )  # fmt: skip
+    decision = await planner.step(ctx)
+    trace = decision.trace
+    costs = trace.get("costs")
+    return PlanResponse(
+        method=req.method,
+        actions=decision.actions,
+        done=decision.done,
+        chosen_index=trace.get("chosen_index"),
+        sequence=trace.get("sequence"),
+        costs={k: v for k, v in costs.items() if v is not None} if costs else None,
+        state=ctx.state,
+        overlays=decision.overlays,
+        trace=trace,
+    )
+
+
+@router.post("/episodes", status_code=201, responses=ERRORS)
+async def create_episode(req: EpisodeCreate, store: StoreDep, clients: ClientsDep) -> EpisodeStatus:
+    """Create an episode: a fresh sim environment of ``task`` with ``seed``, run by ``method``."""
+    try:
+        ep = await store.create(req, clients)
+    except (KeyError, ValueError) as e:
+        raise ProblemError(422, str(e.args[0])) from None
+    return _status(ep)
+
+
+@router.post("/episodes/{episode_id}/step", responses=ERRORS)
+async def step_episode(episode_id: str, store: StoreDep, clients: ClientsDep) -> StepResult:
+    """One closed-loop MPC step: observe → plan → act; retry it after a 503/504."""
+    ep = _episode(store, episode_id)
+    actions, entry = await store.step(ep, clients)
+    assert ep.last_timings is not None
+    return StepResult(
+        episode_id=ep.id,
+        step=len(ep.steps),
+        actions=actions,
+        success=ep.success,
+        done=ep.done,
+        status=ep.status,
+        timings=ep.last_timings,
+        trace=entry,
+    )
+
+
+@router.get("/episodes/{episode_id}", responses=ERRORS)
+async def get_episode(episode_id: str, store: StoreDep) -> EpisodeStatus:
+    """Episode status."""
+    return _status(_episode(store, episode_id))
+
+
+@router.get("/episodes/{episode_id}/trace", responses=ERRORS)
+async def get_trace(episode_id: str, store: StoreDep) -> EpisodeTrace:
+    """Per step: μ, the chosen index, per-candidate costs, VLM answers, timings."""
+    ep = _episode(store, episode_id)
+    return EpisodeTrace(episode_id=ep.id, method=ep.method, steps=ep.steps)
+
+
+@router.get(
+    "/episodes/{episode_id}/video.gif",
+    responses={**ERRORS, 200: {"content": {"image/gif": {}}}},
+    response_class=Response,
+)
+async def get_video(episode_id: str, store: StoreDep) -> Response:
+    """The observed frames with the end-effector, sub-goal and interference boxes drawn."""
+    ep = _episode(store, episode_id)
+    if not ep.frames:
+        raise ProblemError(404, f"episode {episode_id} has no steps yet")
+    return Response(ep.video(), media_type="image/gif")
+
+
+@router.delete("/episodes/{episode_id}", status_code=204, responses=ERRORS)
+async def delete_episode(episode_id: str, store: StoreDep, clients: ClientsDep) -> Response:
+    """Forget the episode and delete its sim environment (its outputs on disk are kept)."""
+    _episode(store, episode_id)
+    await store.delete(episode_id, clients)
+    return Response(status_code=204)
