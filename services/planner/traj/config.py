@@ -28,9 +28,15 @@ class TrajConfig(BaseSettings):
         le=2,
         description="extra σ_r per metre of segment length, so long moves explore wider",
     )
+    sigma_r_max_frac: float = Field(
+        default=0.35, gt=0, le=2, description="σ_r at most this fraction of the segment length"
+    )
     n_trajectories: int = Field(default=64, ge=1, le=4096, description="J candidates")
     n_sub: int = Field(default=3, ge=1, le=32, description="N_sub sampled points per candidate")
     n_points: int = Field(default=50, ge=4, le=1000, description="N_T points per candidate")
+    include_straight: bool = Field(
+        default=True, description="candidate 0 is the straight segment (an addition to the paper)"
+    )
 
     # --- §4.2 voxel value map ----------------------------------------------------------------
     voxels: int = Field(default=64, ge=8, le=256, description="voxels per axis of the map")
@@ -46,6 +52,12 @@ class TrajConfig(BaseSettings):
     linear_range: tuple[float, float] = Field(
         default=(-3.0, 3.0), description="linear attraction: value at goal and at the far corner"
     )
+    length_weight: float = Field(
+        default=1.0,
+        ge=0,
+        description="added cost per metre of path per point (0 = the paper's C_j exactly); "
+        "without it ΣV rewards loitering near the sub-goal",
+    )
     forbidden_value: float = Field(
         default=10.0, ge=0, description="value of voxels under the table or outside the workspace"
     )
@@ -53,6 +65,13 @@ class TrajConfig(BaseSettings):
         default=0.01, ge=0, description="points below table + clearance are forbidden"
     )
     margin_m: float = Field(default=0.05, ge=0, description="map padding around the workspace")
+    workspace_lo_m: tuple[float, float, float] = Field(
+        default=(0.25, -0.45, 0.005), description="end-effector workspace (the sim's limits)"
+    )
+    workspace_hi_m: tuple[float, float, float] = (0.85, 0.45, 0.45)
+    table_z_m: float = Field(default=0.0, description="table top height")
+    table_lo_m: tuple[float, float] = Field(default=(0.15, -0.35), description="table top x, y")
+    table_hi_m: tuple[float, float] = (0.85, 0.35)
 
     # --- execution ---------------------------------------------------------------------------
     replan_every: int = Field(
@@ -65,7 +84,11 @@ class TrajConfig(BaseSettings):
     approach_height_m: float = Field(
         default=0.10, ge=0, description="hover height above a grasp/place/press target"
     )
-    grip_steps: int = Field(default=4, ge=1, le=50, description="steps to close/open the gripper")
+    max_plans_per_phase: int = Field(
+        default=12, ge=1, description="re-plans before a sub-goal is given up and the next taken"
+    )
+    max_retries: int = Field(default=2, ge=0, description="retries of a sub-task that failed")
+    trace_picture: bool = Field(default=True, description="value-map picture in every trace")
     seed: int = Field(default=0, description="base seed; each re-plan uses seed + step")
 
 

@@ -17,6 +17,8 @@ from services.common.schemas import Box
 
 MIN_POINTS = 3
 """Fewer valid pixels than this and a box cannot be grounded."""
+ROBOT_RADIUS_M = 0.06  # hand and fingers around the end effector, seen from the camera
+ROBOT_ABOVE_M = 0.02  # points this far above the end-effector point belong to the hand
 
 
 class GroundingError(ValueError):
@@ -73,20 +75,35 @@ def ground_box(
     depth: np.ndarray,
     camera: Camera,
     table_z: float | None = None,
-    trim: float = 5.0,
-    above_table_m: float = 0.004,
+    robot_ee: np.ndarray | None = None,
+    trim: float = 2.0,
+    above_table_m: float = 0.005,
+    raised_fraction: float = 0.3,
 ) -> GroundedObject:
-    """One box → a :class:`GroundedObject` (raises :class:`GroundingError` when it has no depth)."""
+    """One box → a :class:`GroundedObject` (raises :class:`GroundingError` when it has no depth).
+
+    ``robot_ee``: points of the hand and fingers (within a column above the end effector) are
+    dropped, so the gripper hovering over an object does not pull its point up.
+    """
     pts = box_points(box, depth, camera)
+    if robot_ee is not None:
+        near = np.linalg.norm(pts[:, :2] - robot_ee[:2], axis=1) < ROBOT_RADIUS_M
+        pts = pts[~(near & (pts[:, 2] > robot_ee[2] + ROBOT_ABOVE_M))]
     if len(pts) < MIN_POINTS:
         raise GroundingError(f"box {box.label or '?'} has fewer than {MIN_POINTS} valid depths")
+    flat_z = None
     if table_z is not None:
-        raised = pts[pts[:, 2] > table_z + above_table_m]
-        # a flat object (towel, spill, board) has no raised points: keep its footprint on the table
-        if len(raised) >= max(MIN_POINTS, 0.05 * len(pts)):
-            pts = raised
+        raised = pts[:, 2] > table_z + above_table_m
+        if raised.mean() >= raised_fraction:
+            pts = pts[raised]  # an object standing out of the table: drop the table around it
+        elif (~raised).sum() >= MIN_POINTS:
+            # a flat object (board, spill): its footprint is the box on the table; whatever stands
+            # on it (a block on the board) is a minority and says nothing about its height
+            flat_z = pts[~raised, 2]
     lo = np.percentile(pts, trim, axis=0)
     hi = np.percentile(pts, 100.0 - trim, axis=0)
+    if flat_z is not None:
+        lo[2], hi[2] = float(flat_z.min()), float(flat_z.max())
     if table_z is not None:
         lo[2] = min(lo[2], table_z)  # an object on the table reaches down to it
         hi[2] = max(hi[2], table_z)
@@ -97,13 +114,17 @@ def ground_box(
 
 
 def ground_boxes(
-    boxes: list[Box], depth: np.ndarray, camera: Camera, table_z: float | None = None
+    boxes: list[Box],
+    depth: np.ndarray,
+    camera: Camera,
+    table_z: float | None = None,
+    robot_ee: np.ndarray | None = None,
 ) -> list[GroundedObject]:
     """Ground every box that has depth; boxes without any are skipped (they cannot be avoided)."""
     out = []
     for b in boxes:
         try:
-            out.append(ground_box(b, depth, camera, table_z))
+            out.append(ground_box(b, depth, camera, table_z, robot_ee))
         except GroundingError:
             continue
     return out

@@ -57,3 +57,27 @@ def test_box_without_depth_is_an_error_and_skipped_in_a_list() -> None:
     outside = Box(x1=500, y1=500, x2=600, y2=600, label="far")
     got = ground_boxes([outside, box], depth, cam, table_z=TABLE_Z)
     assert len(got) == 1 and got[0].label == ""
+
+
+def test_board_with_a_block_on_it_keeps_the_board_footprint_and_height() -> None:
+    cam = camera(W, H)
+    board = (np.array([0.4, -0.15, 0.0]), np.array([0.7, 0.15, 0.004]))
+    block = (np.array([0.5, 0.0, 0.004]), np.array([0.54, 0.04, 0.044]))
+    depth = render_depth(cam, W, H, [board, block])
+    obj = ground_box(project_box(cam, *board, "board"), depth, cam, table_z=TABLE_Z)
+    assert np.allclose(obj.center[:2], [0.55, 0.0], atol=0.01)
+    assert obj.hi[2] < 0.01  # the block standing on it is not the board's height
+    assert obj.hi[0] - obj.lo[0] > 0.27
+
+
+def test_hand_above_the_object_is_not_part_of_it() -> None:
+    cam = camera(W, H)
+    hand = (np.array([0.49, -0.04, 0.11]), np.array([0.53, 0.0, 0.16]))
+    depth = render_depth(cam, W, H, [(LO, HI), hand])
+    box = project_box(cam, LO, HI)
+    box = Box(x1=box.x1, y1=box.y1 - 8, x2=box.x2, y2=box.y2)  # the box reaches up to the hand
+    ee = np.array([0.51, -0.02, 0.085])
+    with_hand = ground_box(box, depth, cam, table_z=TABLE_Z)
+    obj = ground_box(box, depth, cam, table_z=TABLE_Z, robot_ee=ee)
+    assert with_hand.hi[2] > 0.1
+    assert abs(obj.hi[2] - HI[2]) < 0.01

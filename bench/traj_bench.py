@@ -1,0 +1,166 @@
+"""Traj-VLMPC benchmark: planning-iteration latency, value-map build time, success rates.
+
+    .venv/bin/python -m bench.traj_bench                      # timings only (J=256, N_T=100, 100³)
+    .venv/bin/python -m bench.traj_bench --episodes 10        # + success rate per task, 10 seeds
+    .venv/bin/python -m bench.traj_bench --episodes 3 --tasks put_in_bowl --attraction linear
+
+Episodes run in-process: the sim core (``services.sim.core.make_env``) and the real gateway app
+(``local`` backend) behind an in-memory ASGI transport, driven by the same ``TrajVLMPC.step`` the
+planner service calls; no ports, no simulator state reaches the planner.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import statistics
+import time
+from contextlib import asynccontextmanager
+from collections.abc import AsyncIterator
+from typing import Any
+
+import httpx
+import numpy as np
+import torch
+
+from services.common.gateway_api import GatewayClient
+from services.common.schemas import TaskSpec
+from services.planner.base import Clients, EpisodeContext
+from services.planner.settings import PlannerSettings
+from services.planner.traj.config import TrajConfig
+from services.planner.traj.planner import TrajVLMPC
+from services.planner.traj.plan import make_grid, plan_trajectory
+
+TASKS = ("push_button", "push_off_table", "put_in_bowl", "move_to_area", "wipe_spill",
+         "long_horizon")  # fmt: skip
+
+
+def timing_bench(repeats: int, j: int, n_t: int, voxels: int) -> None:
+    cfg = TrajConfig(n_trajectories=j, n_points=n_t, voxels=voxels)
+    grid = make_grid(cfg)
+    p0, p1 = np.array([0.35, -0.2, 0.25]), np.array([0.65, 0.2, 0.05])
+    lo = np.array([[0.48, -0.03, 0.0], [0.55, 0.1, 0.0]])
+    hi = np.array([[0.52, 0.03, 0.12], [0.6, 0.15, 0.05]])
+    plan_trajectory(p0, p1, lo, hi, cfg, seed=0, grid=grid)  # warm-up
+    rows: dict[str, list[float]] = {
+        "value_map_ms": [],
+        "sampling_ms": [],
+        "cost_ms": [],
+        "total": [],
+    }
+    for k in range(repeats):
+        t0 = time.perf_counter()
+        r = plan_trajectory(p0, p1, lo, hi, cfg, seed=k, grid=grid)
+        rows["total"].append((time.perf_counter() - t0) * 1e3)
+        for key in ("value_map_ms", "sampling_ms", "cost_ms"):
+            rows[key].append(r.timings_ms[key])
+    print(f"planning iteration, J={j}, N_T={n_t}, map {voxels}³, {repeats} runs, "
+          f"torch threads={torch.get_num_threads()}")  # fmt: skip
+    for key, vals in rows.items():
+        a = np.asarray(vals)
+        print(
+            f"  {key:<14} p50 {np.percentile(a, 50):7.2f} ms   p95 {np.percentile(a, 95):7.2f} ms"
+        )
+    search = np.asarray(rows["sampling_ms"]) + np.asarray(rows["cost_ms"])
+    print(f"  {'sample+cost':<14} p50 {np.percentile(search, 50):7.2f} ms   (map reused)")
+
+
+@asynccontextmanager
+async def local_gateway() -> AsyncIterator[GatewayClient]:
+    from services.vlm_gateway.app import create_app
+    from services.vlm_gateway.settings import GatewaySettings
+
+    app = create_app(GatewaySettings(), redis_url=None)
+    async with app.router.lifespan_context(app):
+        transport = httpx.ASGITransport(app=app)
+        async with GatewayClient("http://gateway", transport=transport) as gw:
+            yield gw
+
+
+async def run_episode(
+    task: str, seed: int, cfg: TrajConfig, gw: GatewayClient, size: int
+) -> dict[str, Any]:
+    from services.sim.core import make_env
+
+    env = make_env(task, seed, image_size=(size, size))
+    settings = PlannerSettings()
+    planner = TrajVLMPC(settings, cfg)
+    spec = TaskSpec(task=task, instruction=env.instruction)
+    state: dict[str, Any] = {}
+    obs = env.observe()
+    t0 = time.perf_counter()
+    plan_ms: list[float] = []
+    info: dict[str, Any] = env.info()
+    done, n_plans = False, 0
+    try:
+        while not done:
+            ctx = EpisodeContext.from_observation(
+                obs, spec, Clients(gateway=gw), settings, seed=seed * 1000 + n_plans, state=state
+            )
+            decision = await planner.step(ctx)
+            plan_ms.append(decision.trace["timings_ms"]["total_ms"])
+            n_plans += 1
+            for a in decision.actions:
+                res = env.step(np.asarray(a))
+                info, done = res.info, res.done
+                if done:
+                    break
+            obs = env.observe()
+            done = done or decision.done
+    finally:
+        env.close()
+    return {
+        "success": bool(info["success"]),
+        "interference_moved": bool(info["interference_moved"]),
+        "steps": int(info["step"]),
+        "plans": n_plans,
+        "wall_s": time.perf_counter() - t0,
+        "plan_ms": statistics.median(plan_ms) if plan_ms else 0.0,
+        "progress": float(info["subgoal_progress"]),
+    }
+
+
+async def success_bench(tasks: list[str], seeds: list[int], cfg: TrajConfig, size: int) -> None:
+    print(f"\nsuccess rates: traj-vlmpc, local backend, {size}×{size}, attraction={cfg.attraction}, "
+          f"J={cfg.n_trajectories}, N_T={cfg.n_points}, map {cfg.voxels}³, "
+          f"re-plan every {cfg.replan_every} actions")  # fmt: skip
+    async with local_gateway() as gw:
+        for task in tasks:
+            rows = [await run_episode(task, s, cfg, gw, size) for s in seeds]
+            ok = sum(r["success"] for r in rows)
+            moved = sum(r["interference_moved"] for r in rows)
+            failed = [s for s, r in zip(seeds, rows, strict=True) if not r["success"]]
+            print(
+                f"  {task:<15} {ok:>2}/{len(rows)} = {100 * ok / len(rows):5.1f} %   "
+                f"interference moved {moved}   mean wall {statistics.mean(r['wall_s'] for r in rows):5.2f} s   "
+                f"mean steps {statistics.mean(r['steps'] for r in rows):5.1f}   "
+                f"plan p50 {statistics.median(r['plan_ms'] for r in rows):6.1f} ms   "
+                f"failed seeds {failed}",
+                flush=True,
+            )
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--repeats", type=int, default=50)
+    ap.add_argument("--j", type=int, default=256)
+    ap.add_argument("--n-t", type=int, default=100)
+    ap.add_argument("--voxels", type=int, default=100)
+    ap.add_argument("--episodes", type=int, default=0, help="seeds per task (0: timings only)")
+    ap.add_argument("--first-seed", type=int, default=0)
+    ap.add_argument("--tasks", nargs="*", default=list(TASKS))
+    ap.add_argument("--attraction", choices=["gaussian", "linear"], default=None)
+    ap.add_argument("--size", type=int, default=128, help="camera image side, pixels")
+    args = ap.parse_args(argv)
+    timing_bench(args.repeats, args.j, args.n_t, args.voxels)
+    if args.episodes > 0:
+        cfg = TrajConfig(trace_picture=False)
+        if args.attraction:
+            cfg = cfg.model_copy(update={"attraction": args.attraction})
+        seeds = list(range(args.first_seed, args.first_seed + args.episodes))
+        asyncio.run(success_bench(args.tasks, seeds, cfg, args.size))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

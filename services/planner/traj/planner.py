@@ -1,0 +1,215 @@
+"""Traj-VLMPC (paper §4) as a planner of the planner service, registered as ``traj-vlmpc``.
+
+One ``step`` is one MPC iteration at t_k: re-localise (gateway ``detect``: the paper's DINO-X
+step, over the objects the decomposed sub-tasks name), ground the boxes in 3-D through depth and
+the camera (T), advance the sub-task / sub-goal progress, build a fresh value map, sample J GMM
+trajectories from the end effector to the sub-goal, pick the cheapest and return the prefix of
+``replan_every`` actions (re-planning frequency f). The instruction is decomposed into sub-tasks
+once per episode (gateway ``decompose``: the paper's GPT-4V step), so long-horizon tasks run as
+ordered sub-tasks with re-localisation at each.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from services.common.gateway_api import DecomposeRequest, DetectRequest, SubTask
+from services.common.schemas import Box
+from services.planner.base import EpisodeContext, StepDecision, register_planner
+from services.planner.deps import call
+from services.planner.settings import PlannerSettings
+from services.planner.traj.config import TrajConfig
+from services.planner.traj.controller import (
+    Current,
+    Missing,
+    current_phase,
+    new_progress,
+    record_plan,
+)
+from services.planner.traj.grounding import GroundedObject, GroundingError, ground_box
+from services.planner.traj.plan import plan_trajectory, prefix_actions
+from services.planner.traj.viz import value_map_picture
+
+VOCABULARY = Path(__file__).resolve().parents[2] / "common" / "vocabulary.json"
+GRIPPER = "gripper"
+MAX_MISSING = 3  # re-plans without seeing a needed object before its sub-task is skipped
+
+
+@cache
+def scene_classes(task: str) -> tuple[str, ...]:
+    tasks: dict[str, list[str]] = json.loads(VOCABULARY.read_text())["tasks"]
+    return tuple(tasks.get(task, ()))
+
+
+def needed_names(task: str, subtasks: list[SubTask]) -> list[str]:
+    """Every object to localise: the task scene's classes and whatever the sub-tasks name."""
+    names = list(scene_classes(task))
+    for s in subtasks:
+        for n in [s.target, (s.destination or "").partition(":")[0], *s.avoid]:
+            if n and n not in names and n != "off_table":
+                names.append(n)
+    return names
+
+
+def phrase(name: str) -> str:
+    return name.replace("_", " ")
+
+
+def _r(x: Any, nd: int = 4) -> Any:
+    return np.round(np.asarray(x, dtype=np.float64), nd).tolist()
+
+
+def obstacles_for(
+    objects: dict[str, GroundedObject], cur: Current
+) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """Interference objects I_t of this phase: every other object, minus the ones it handles."""
+    sub, ph = cur.subtask, cur.phase
+    skip = {GRIPPER, *ph.ignore}
+    if cur.phase.grip >= 0.5 and sub.verb in ("place", "wipe"):
+        skip.add(sub.target)  # the held object travels with the hand
+    names = [n for n in objects if n not in skip or n in ph.avoid_also]
+    lo = np.array([objects[n].lo for n in names]).reshape(-1, 3)
+    hi = np.array([objects[n].hi for n in names]).reshape(-1, 3)
+    return names, lo, hi
+
+
+@register_planner("traj-vlmpc")
+class TrajVLMPC:
+    name = "traj-vlmpc"
+
+    def __init__(self, settings: PlannerSettings, config: TrajConfig | None = None) -> None:
+        self.settings = settings
+        self.cfg = config or TrajConfig()
+
+    async def _subtasks(self, ctx: EpisodeContext, timings: dict[str, float]) -> list[SubTask]:
+        if "subtasks" not in ctx.state:
+            req = DecomposeRequest(
+                instruction=ctx.task.instruction, task=ctx.task.task, image=ctx.observation.rgb
+            )
+            ans = await call("gateway.decompose", ctx.clients.gateway.decompose(req), timings)
+            ctx.state["subtasks"] = [s.model_dump(mode="json") for s in ans.result.subtasks]
+        return [SubTask.model_validate(s) for s in ctx.state["subtasks"]]
+
+    async def _localise(
+        self, ctx: EpisodeContext, names: list[str], ee: np.ndarray, timings: dict[str, float]
+    ) -> tuple[dict[str, GroundedObject], dict[str, Box]]:
+        obs = ctx.observation
+        by_phrase = {phrase(n): n for n in names}
+        req = DetectRequest(
+            image=obs.rgb,
+            instruction=ctx.task.instruction,
+            task=ctx.task.task,
+            prompt=" . ".join(by_phrase),
+        )
+        ans = await call("gateway.detect", ctx.clients.gateway.detect(req), timings)
+        t0 = time.perf_counter()
+        boxes: dict[str, Box] = {}
+        for b in sorted(ans.result.boxes, key=lambda b: b.score):
+            name = by_phrase.get(b.label.strip().lower(), b.label)
+            boxes[name] = b  # the best-scored box per object wins
+        objects: dict[str, GroundedObject] = {}
+        for name, b in boxes.items():
+            try:
+                objects[name] = ground_box(b, ctx.depth, ctx.camera, self.cfg.table_z_m, ee)
+            except GroundingError:
+                continue
+        timings["grounding_ms"] = (time.perf_counter() - t0) * 1000.0
+        return objects, boxes
+
+    async def step(self, ctx: EpisodeContext) -> StepDecision:
+        cfg, timings = self.cfg, {}
+        t_start = time.perf_counter()
+        obs = ctx.observation
+        ee = np.asarray(obs.ee_pose.position_m, float)
+        prog = ctx.state.setdefault("progress", new_progress())
+        subtasks = await self._subtasks(ctx, timings)
+        fresh, boxes = await self._localise(ctx, needed_names(ctx.task.task, subtasks), ee, timings)
+        seen: dict[str, Any] = ctx.state.setdefault("seen", {})
+        for n, o in fresh.items():
+            seen[n] = [o.center.tolist(), o.lo.tolist(), o.hi.tolist(), o.n_points]
+        objects = {
+            n: GroundedObject(n, np.asarray(c), np.asarray(lo), np.asarray(hi), int(k))
+            for n, (c, lo, hi, k) in seen.items()
+        }
+        cur = current_phase(prog, subtasks, objects, set(fresh), ee, obs.gripper_width_m, cfg)
+        trace: dict[str, Any] = {
+            "method": self.name,
+            "subtasks": ctx.state["subtasks"],
+            "objects": {n: o.as_json() for n, o in fresh.items()},
+            "ee_m": _r(ee),
+        }
+        overlays = list(boxes.values())
+        hold_g = 1.0 if obs.gripper_closed else 0.0
+        if cur is None:
+            trace["event"] = "all sub-tasks done"
+            return self._finish([[0.0] * 6 + [hold_g]], trace, timings, t_start, overlays, True)
+        if isinstance(cur, Missing):
+            prog["missing"] = prog.get("missing", 0) + 1
+            trace["event"] = f"{cur.name} not seen"
+            if prog["missing"] >= MAX_MISSING:  # give up on this sub-task, go on with the next
+                prog.update(sub=prog["sub"] + 1, phase=0, missing=0, memory={})
+            return self._finish([[0.0] * 6 + [hold_g]], trace, timings, t_start, overlays)
+        prog["missing"] = 0
+        trace.update(
+            subtask_index=cur.sub_index,
+            subtask=cur.subtask.model_dump(mode="json"),
+            phase=cur.phase.name,
+            phase_index=cur.phase_index,
+        )
+        if cur.phase.target is None:  # gripper event: hold still while the fingers move
+            n = cur.phase.hold_steps - prog["held"]
+            actions = np.zeros((n, 7))
+            actions[:, 6] = cur.phase.grip
+            record_plan(prog, ee, cur, n)
+            trace["event"] = "close" if cur.phase.grip >= 0.5 else "open"
+            return self._finish(actions.tolist(), trace, timings, t_start, overlays)
+        goal = cur.phase.target
+        names, lo, hi = obstacles_for(objects, cur)
+        seed = cfg.seed + ctx.seed
+        plan = plan_trajectory(ee, goal, lo, hi, cfg, seed)
+        timings.update(plan.timings_ms)
+        step_m = min(cur.phase.speed_m or cfg.step_m, cfg.step_m, self.settings.max_step_m)
+        actions = prefix_actions(plan.best_points, step_m, cfg.replan_every, cur.phase.grip)
+        record_plan(prog, ee, cur, len(actions))
+        sub_pts = np.linspace(0, cfg.n_points - 1, min(cfg.n_points, 10)).round().astype(int)
+        trace.update(
+            p_init=_r(ee),
+            p_end=_r(goal),
+            interference=names,
+            sigma_r_m=round(plan.sigma_r_m, 4),
+            kernel_centers=_r(plan.trajectories.centers),
+            chosen_index=plan.best,
+            costs=_r(plan.costs, 3),
+            candidates=_r(plan.trajectories.points[:, sub_pts], 3),
+            chosen=_r(plan.best_points[sub_pts], 4),
+        )
+        if cfg.trace_picture:
+            t0 = time.perf_counter()
+            trace["value_map_png"] = value_map_picture(ctx.rgb, ctx.depth, ctx.camera, plan, goal)
+            timings["picture_ms"] = (time.perf_counter() - t0) * 1000.0
+        return self._finish(actions.tolist(), trace, timings, t_start, overlays)
+
+    @staticmethod
+    def _finish(
+        actions: list[list[float]],
+        trace: dict[str, Any],
+        timings: dict[str, float],
+        t_start: float,
+        overlays: list[Box],
+        done: bool = False,
+    ) -> StepDecision:
+        timings["total_ms"] = (time.perf_counter() - t_start) * 1000.0
+        trace["timings_ms"] = {k: round(v, 2) for k, v in timings.items()}
+        trace["actions"] = _r(actions, 5)
+        return StepDecision(
+            actions=[[round(float(x), 6) for x in a] for a in actions],
+            trace=trace,
+            overlays=overlays,
+            done=done,
+        )

@@ -1,0 +1,266 @@
+"""Sub-task skills: the sub-goals of each decomposed sub-task, recomputed from fresh localisation.
+
+A sub-task (``{verb, target, destination, avoid}`` from the gateway's ``decompose``) becomes an
+ordered list of :class:`Phase` s — 3-D sub-goals ``P_end`` for the trajectory planner plus gripper
+events: approach from above, descend, close, lift (pick); carry, lower, open, lift (place); come
+down behind, push along the line, lift (push); hover, press, lift (press); lower the held tool,
+sweep over the surface, lift (wipe). Skills are looked up by verb in :data:`SKILLS`; they see only
+grounded objects (positions and extents from depth), never simulator state.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from services.planner.traj.grounding import GroundedObject
+
+OFF_TABLE = "off_table"
+PUSH_Z_M = 0.02  # fingertips at most this high above the table when pushing
+FINGER_M = 0.012  # half the closed fingers' thickness along a push
+PRESS_DEPTH_M = 0.014  # below the top face of a button
+PUSH_OVERSHOOT_M = 0.05  # off-table pushes end this far past the edge
+
+
+@dataclass(frozen=True)
+class Phase:
+    """One sub-goal: move the end effector to ``target`` with gripper ``grip``, or hold."""
+
+    name: str
+    target: np.ndarray | None  # None: stay where the end effector is
+    grip: float
+    tol_m: float = 0.012
+    hold_steps: int = 0  # gripper events: steps to hold still while the fingers move
+    avoid_also: tuple[str, ...] = ()  # treat these as interference in this phase
+    ignore: tuple[str, ...] = ()  # never interference in this phase (target, held object)
+    done_when: Callable[[dict[str, GroundedObject]], bool] | None = None
+    speed_m: float | None = None  # translation per action, when slower than the default
+
+
+@dataclass(frozen=True)
+class SkillContext:
+    """What a skill may look at: grounded objects, the end effector, the table, remembered facts."""
+
+    objects: dict[str, GroundedObject]
+    ee: np.ndarray
+    table_z: float
+    table_lo: np.ndarray  # (2,) table top x, y extent
+    table_hi: np.ndarray
+    hover_m: float
+    phase_index: int = 0
+    memory: dict[str, Any] = field(default_factory=dict)
+
+    def obj(self, name: str) -> GroundedObject:
+        if name not in self.objects:
+            raise KeyError(name)
+        return self.objects[name]
+
+    def locked(self, name: str) -> GroundedObject:
+        """``name`` as first seen in this attempt, then frozen: for objects that do not move by
+        themselves, since once the hand (and what it holds) comes over them the camera sees less
+        of them and more of the hand."""
+        key = f"locked:{name}"
+        if key not in self.memory:
+            o = self.obj(name)
+            self.memory[key] = [o.center.tolist(), o.lo.tolist(), o.hi.tolist()]
+        center, lo, hi = (np.asarray(v) for v in self.memory[key])
+        return GroundedObject(name, center, lo, hi, 0)
+
+
+Skill = Callable[[Any, SkillContext], list[Phase]]
+SKILLS: dict[str, Skill] = {}
+
+
+def skill(*verbs: str) -> Callable[[Skill], Skill]:
+    def register(fn: Skill) -> Skill:
+        for v in verbs:
+            SKILLS[v] = fn
+        return fn
+
+    return register
+
+
+def _at(xy: np.ndarray, z: float) -> np.ndarray:
+    return np.array([float(xy[0]), float(xy[1]), float(z)])
+
+
+def grasp_z(o: GroundedObject, table_z: float) -> float:
+    """Where the fingertips close: the middle of the object, never into the table."""
+    return max(float(o.center[2]), table_z + 0.012)
+
+
+@skill("pick", "grasp")
+def pick(sub: Any, c: SkillContext) -> list[Phase]:
+    o = c.locked(sub.target)
+    z = grasp_z(o, c.table_z)
+    c.memory["hang_m"] = z - float(o.lo[2])  # how far the held object reaches below the grasp
+    c.memory["tool_half_m"] = o.half_extent.tolist()
+    xy = o.center[:2]
+    above = max(z, float(o.hi[2])) + c.hover_m
+    ig = (sub.target,)
+    return [
+        Phase("hover", _at(xy, above), 0.0, 0.015, ignore=ig),
+        Phase("descend", _at(xy, z), 0.0, 0.006, ignore=ig, speed_m=0.03),
+        Phase("close", None, 1.0, hold_steps=4, ignore=ig),
+        Phase("lift", _at(c.ee[:2], above), 1.0, 0.02, ignore=ig),
+    ]
+
+
+@skill("place", "put")
+def place(sub: Any, c: SkillContext) -> list[Phase]:
+    d = c.locked(sub.destination)
+    hang = float(c.memory.get("hang_m", 0.02))  # held object's bottom below the fingertips
+    release = float(d.hi[2]) + hang + 0.02
+    ig = (sub.target, sub.destination)
+    return [
+        Phase("carry", _at(d.center[:2], release + c.hover_m), 1.0, 0.02, ignore=ig),
+        Phase("lower", _at(d.center[:2], release), 1.0, 0.012, ignore=ig, speed_m=0.03),
+        Phase("open", None, 0.0, hold_steps=4, ignore=ig),
+        Phase("lift", _at(c.ee[:2], release + c.hover_m), 0.0, 0.02, ignore=ig),
+    ]
+
+
+@skill("reach")
+def reach(sub: Any, c: SkillContext) -> list[Phase]:
+    o = c.obj(sub.target)
+    return [Phase("hover", _at(o.center[:2], float(o.hi[2]) + c.hover_m), 1.0, 0.02)]
+
+
+@skill("press")
+def press(sub: Any, c: SkillContext) -> list[Phase]:
+    o = c.locked(sub.target)
+    top = float(o.hi[2])
+    ig = (sub.target,)
+    return [
+        Phase("hover", _at(o.center[:2], top + c.hover_m * 0.6), 1.0, 0.01, ignore=ig),
+        Phase("press", _at(o.center[:2], top - PRESS_DEPTH_M), 1.0, 0.004, ignore=ig, speed_m=0.02),
+        Phase("lift", _at(o.center[:2], top + c.hover_m * 0.6), 1.0, 0.015, ignore=ig),
+    ]
+
+
+def region_point(d: GroundedObject, region: str) -> np.ndarray:
+    """A named area of a flat destination ("board:top_left"), in the world frame.
+
+    Areas are named as seen in the image of the sim's camera, which faces the robot from the
+    far side of the table: "top" = the robot's side (−x), "left" = the robot's right (−y).
+    """
+    fx, fy = REGIONS[region]
+    lo, hi = d.lo[:2], d.hi[:2]
+    return np.asarray(lo + (hi - lo) * np.array([fx, fy]))
+
+
+REGION_FRACTION = 0.18  # area points this far in from the board's edges (fraction of its side)
+_LO, _MID, _HI = REGION_FRACTION, 0.5, 1.0 - REGION_FRACTION
+REGIONS: dict[str, tuple[float, float]] = {
+    "center": (_MID, _MID),
+    "top": (_LO, _MID),
+    "bottom": (_HI, _MID),
+    "left": (_MID, _LO),
+    "right": (_MID, _HI),
+    "top_left": (_LO, _LO),
+    "top_right": (_LO, _HI),
+    "bottom_left": (_HI, _LO),
+    "bottom_right": (_HI, _HI),
+}
+
+
+def off_table_goal(o: GroundedObject, c: SkillContext, avoid: list[GroundedObject]) -> np.ndarray:
+    """Past the nearest reachable table edge whose push corridor is clear of interference."""
+    p = o.center[:2]
+    r = float(np.max(o.half_extent[:2]))
+    edges = np.array(
+        [
+            [p[0], c.table_hi[1] + r + PUSH_OVERSHOOT_M],
+            [p[0], c.table_lo[1] - r - PUSH_OVERSHOOT_M],
+        ]
+    )  # (E, 2): the side edges (the near one is under the robot, the far one out of reach)
+    dist = np.linalg.norm(edges - p, axis=1)
+    penalty = np.zeros(len(edges))
+    for a in avoid:  # how close each push line passes to each interference object
+        q = a.center[:2]
+        u = (edges - p) / dist[:, None]
+        t = np.clip(((q - p) * u).sum(1), 0.0, dist)
+        gap = np.linalg.norm(p + t[:, None] * u - q, axis=1) - float(np.max(a.half_extent[:2]))
+        penalty += np.where(gap < r + 0.05, 10.0, 0.0)
+    return np.asarray(edges[int(np.argmin(dist + penalty))])
+
+
+def push_goal(sub: Any, c: SkillContext) -> np.ndarray:
+    dest = str(sub.destination)
+    if dest == OFF_TABLE:
+        avoid = [c.objects[a] for a in sub.avoid if a in c.objects]
+        return off_table_goal(c.obj(sub.target), c, avoid)
+    name, _, region = dest.partition(":")
+    d = c.obj(name)
+    return region_point(d, region) if region else np.asarray(d.center[:2])
+
+
+@skill("push", "slide", "move")
+def push(sub: Any, c: SkillContext) -> list[Phase]:
+    if not sub.destination:
+        return press(sub, c)
+    o = c.obj(sub.target)
+    goal = push_goal(sub, c)
+    p = o.center[:2]
+    u = (goal - p) / max(float(np.linalg.norm(goal - p)), 1e-9)
+    contact = float(np.abs(o.half_extent[:2] @ u)) + FINGER_M
+    pre = p - u * (contact + 0.03)
+    end = goal - u * contact
+    z = c.table_z + min(PUSH_Z_M, 0.6 * float(o.hi[2] - c.table_z))
+    hover = z + c.hover_m * 0.7
+    tol = 0.03 if str(sub.destination) != OFF_TABLE else 0.0
+
+    def arrived(objs: dict[str, GroundedObject]) -> bool:
+        q = objs.get(sub.target)
+        return q is not None and float(np.linalg.norm(q.center[:2] - goal)) < tol
+
+    dest = str(sub.destination).partition(":")[0]
+    ig = (sub.target, dest)
+    return [
+        Phase("hover", _at(pre, hover), 1.0, 0.02, avoid_also=(sub.target,), ignore=(dest,)),
+        Phase("descend", _at(pre, z), 1.0, 0.008, (sub.target,), (dest,), speed_m=0.03),
+        Phase("push", _at(end, z), 1.0, 0.01, ignore=ig, done_when=arrived, speed_m=0.02),
+        Phase("lift", _at(c.ee[:2], hover), 1.0, 0.02, ignore=ig),
+    ]
+
+
+def sweep_points(s: GroundedObject, tool_half: np.ndarray) -> np.ndarray:
+    """Passes along y across the surface, spaced by the tool's length along x: (2·passes, 2)."""
+    span_x = float(s.hi[0] - s.lo[0])
+    passes = max(1, int(np.ceil(span_x / (1.8 * float(tool_half[0])))))
+    xs = (
+        np.linspace(s.lo[0] + tool_half[0] * 0.9, s.hi[0] - tool_half[0] * 0.9, passes)
+        if passes > 1
+        else np.array([s.center[0]])
+    )
+    reach = float(tool_half[1]) + 0.015
+    y0, y1 = float(s.lo[1]) - reach, float(s.hi[1]) + reach
+    ys = np.array([[y0, y1] if i % 2 == 0 else [y1, y0] for i in range(passes)])
+    return np.stack([np.repeat(xs, 2), ys.reshape(-1)], axis=1)
+
+
+@skill("wipe", "clean")
+def wipe(sub: Any, c: SkillContext) -> list[Phase]:
+    """Lower the held tool beside the surface and sweep it across; the plan is fixed when the
+    sweep starts, because the surface shrinks out of sight as it is wiped."""
+    if "wipe_area" not in c.memory:
+        s = c.obj(sub.destination or sub.target)
+        c.memory["wipe_area"] = [s.lo.tolist(), s.hi.tolist()]
+    lo, hi = (np.asarray(v) for v in c.memory["wipe_area"])
+    area = GroundedObject("area", (lo + hi) / 2, lo, hi, 0)
+    tool_half = np.asarray(c.memory.get("tool_half_m", [0.04, 0.02, 0.01]))
+    z = c.table_z + float(c.memory.get("hang_m", 0.012))  # the held tool touching the table
+    pts = sweep_points(area, tool_half)
+    ig = (sub.target, sub.destination or "")
+    phases = [Phase("hover", _at(pts[0], z + c.hover_m), 1.0, 0.02, ignore=ig)]
+    phases.append(Phase("lower", _at(pts[0], z), 1.0, 0.008, ignore=ig, speed_m=0.03))
+    phases += [
+        Phase(f"sweep{i}", _at(q, z), 1.0, 0.01, ignore=ig, speed_m=0.02)
+        for i, q in enumerate(pts[1:])
+    ]
+    phases.append(Phase("back", _at(pts[0], z), 1.0, 0.01, ignore=ig, speed_m=0.02))
+    phases.append(Phase("lift", _at(c.ee[:2], z + c.hover_m), 1.0, 0.02, ignore=ig))
+    return phases
