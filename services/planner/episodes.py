@@ -212,11 +212,11 @@ class EpisodeStore:
         )
         ep.last_timings = timings
         entry = {
+            **decision.trace,
             "step": index,
             "actions": executed,
             "info": info.model_dump(mode="json"),
-            "timings_ms": timings.model_dump(exclude={"planner"}),
-            **decision.trace,
+            "step_timings_ms": timings.model_dump(exclude={"planner"}),
         }
         ep.steps.append(entry)
         if info.success:

@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Request, Response
+from pydantic import ValidationError
 
 from services.common.codecs import decode_png
 from services.common.planner_api import (
@@ -48,6 +49,15 @@ StoreDep = Annotated[EpisodeStore, Depends(_store)]
 ClientsDep = Annotated[Clients, Depends(_clients)]
 
 
+def _message(e: Exception) -> str:
+    """A short reason: KeyError's message unquoted, pydantic's errors as ``field: why``."""
+    if isinstance(e, ValidationError):
+        return "; ".join(f"{'.'.join(map(str, x['loc']))}: {x['msg']}" for x in e.errors())
+    if isinstance(e, KeyError) and e.args:
+        return str(e.args[0])
+    return str(e)
+
+
 def _episode(store: EpisodeStore, episode_id: str) -> Episode:
     try:
         return store.get(episode_id)
@@ -82,7 +92,7 @@ async def plan(req: PlanRequest, request: Request, clients: ClientsDep) -> PlanR
         settings = episode_settings(base, req.params)
         planner = make_planner(req.method, settings)
     except (KeyError, ValueError) as e:
-        raise ProblemError(422, str(e.args[0])) from None
+        raise ProblemError(422, _message(e)) from None
     rgb = req.observation.rgb_array()
     prev = decode_png(req.previous_rgb, channels=3) if req.previous_rgb else rgb
     if prev.shape != rgb.shape:
@@ -118,7 +128,7 @@ async def create_episode(req: EpisodeCreate, store: StoreDep, clients: ClientsDe
     try:
         ep = await store.create(req, clients)
     except (KeyError, ValueError) as e:
-        raise ProblemError(422, str(e.args[0])) from None
+        raise ProblemError(422, _message(e)) from None
     return _status(ep)
 
 

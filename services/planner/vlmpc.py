@@ -247,7 +247,7 @@ class VLMPC:
             "mu_sub": _r(mu_sub) if mu_sub is not None else None,
             "mu": _r(mu),
             "chosen_index": best,
-            "sequence": _r(seq[best]),
+            "sequence": _r(seq[best], 6),
             "w_D": w_d,
             "costs": {
                 "pixel": _r(c_pixel, 4) if c_pixel is not None else None,

@@ -1,0 +1,129 @@
+"""The planner's REST API on the real sim and gateway (in-process), with the oracle predictor."""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import AsyncIterator
+
+import imageio.v3 as iio
+import numpy as np
+import pytest
+
+from services.common.gateway_api import GatewayClient
+from services.common.planner_api import EpisodeCreate, PlannerError, PlanRequest
+from tests.planner.conftest import LocalStack
+
+SMALL = {"num_samples": 8, "horizon": 2}
+
+
+def _episode(**kw: object) -> EpisodeCreate:
+    base: dict[str, object] = {
+        "task": "push_button", "method": "vlmpc-oracle", "seed": 3, "max_steps": 2, "params": SMALL
+    }  # fmt: skip
+    base.update(kw)
+    return EpisodeCreate(**base)  # type: ignore[arg-type]
+
+
+async def test_episode_steps_trace_warm_start_and_gif(local_stack: LocalStack) -> None:
+    pc = local_stack.planner
+    ep = await pc.create_episode(_episode())
+    assert ep.status == "running" and ep.steps == 0 and ep.max_steps == 2
+    first = await pc.step(ep.id)
+    second = await pc.step(ep.id)
+    assert second.step == 2 and second.done and second.status in ("success", "failed")
+    trace = (await pc.trace(ep.id)).steps
+    assert [t["step"] for t in trace] == [0, 1]
+    for t in trace:
+        total = np.asarray(t["costs"]["total"])
+        assert total.shape == (8,) and t["chosen_index"] == int(np.argmin(total))
+        assert len(t["costs"]["pixel"]) == 8 and t["w_D"] in (0.0, 0.5, 1.0)
+        assert np.allclose(t["actions"][0], t["sequence"][0], atol=1e-5)
+        assert set(t["vlm"]) == {"direction", "localize", "switch"}
+        plan, whole = t["timings_ms"], t["step_timings_ms"]
+        assert 0 < plan["total_ms"] <= whole["plan_ms"] <= whole["total_ms"]
+        assert plan["sim_ms"] > 0 and plan["gateway_ms"] > 0  # oracle rollout, VLM calls
+    # the warm start of step 1 is the mean of the rest of step 0's *chosen* sequence
+    rest = np.asarray(trace[0]["sequence"])[1:]
+    assert np.allclose(trace[1]["mu_sub"], rest.mean(axis=0), atol=1e-5)
+    assert first.actions == trace[0]["actions"]
+    gif = await pc.video(ep.id)
+    frames = iio.imread(gif, index=None, extension=".gif")
+    assert frames.shape[0] == 3 and frames.shape[1:] == (256, 256, 3)  # 2 steps + final frame
+    status = await pc.status(ep.id)
+    assert status.done and status.steps == 2
+    with pytest.raises(PlannerError) as e:
+        await pc.step(ep.id)
+    assert e.value.status == 409
+    await pc.delete(ep.id)
+    with pytest.raises(PlannerError) as e:
+        await pc.status(ep.id)
+    assert e.value.status == 404
+
+
+async def _silent_server(port: int) -> asyncio.Server:
+    """A TCP server that accepts and never answers: a dependency that hangs."""
+
+    async def hold(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        await asyncio.sleep(30)
+
+    return await asyncio.start_server(hold, "127.0.0.1", port)
+
+
+@pytest.fixture
+async def silent() -> AsyncIterator[int]:
+    server = await _silent_server(18091)
+    yield 18091
+    server.close()
+
+
+async def test_dependency_down_or_slow_is_503_504_and_the_step_can_be_retried(
+    local_stack: LocalStack, silent: int
+) -> None:
+    pc, clients = local_stack.planner, local_stack.clients
+    ep = await pc.create_episode(_episode())
+    good = clients.gateway
+    async with (
+        GatewayClient("http://127.0.0.1:18090", retries=0) as down,
+        GatewayClient(f"http://127.0.0.1:{silent}", timeout_s=0.3, retries=0) as slow,
+    ):
+        for bad, status in ((down, 503), (slow, 504)):
+            clients.gateway = bad
+            with pytest.raises(PlannerError) as e:
+                await pc.step(ep.id)
+            assert e.value.status == status and e.value.body["dependency"].startswith("gateway")
+    clients.gateway = good
+    assert (await pc.status(ep.id)).steps == 0
+    assert (await local_stack.sim.status(ep.env_id)).step == 0  # nothing was applied
+    ok = await pc.step(ep.id)
+    assert ok.step == 1 and (await local_stack.sim.status(ep.env_id)).step == 1
+
+
+async def test_plan_is_stateless_and_validates(local_stack: LocalStack) -> None:
+    pc, sim = local_stack.planner, local_stack.sim
+    env = await sim.create("push_button", seed=5)
+    goal = await sim.goal(env.env_id)
+    req = PlanRequest(
+        observation=env.observation, task=goal, method="vlmpc-oracle", seed=1,
+        env_id=env.env_id, params=SMALL,
+    )  # fmt: skip
+    a = await pc.plan(req)
+    b = await pc.plan(req)
+    assert a.actions == b.actions and a.chosen_index == b.chosen_index  # same seed, same plan
+    assert a.costs is not None and len(a.costs["total"]) == 8
+    assert a.sequence is not None and len(a.sequence) == 2 and a.actions[0] == a.sequence[0]
+    assert np.allclose(a.state["mu_sub"], a.sequence[1], atol=1e-5)
+    assert (await sim.status(env.env_id)).step == 0  # planning does not act
+    for bad, msg in (
+        (req.model_copy(update={"method": "nope"}), "unknown method"),
+        (req.model_copy(update={"params": {"num_samples": 0}}), "num_samples"),
+        (req.model_copy(update={"params": {"port": 1}}), "not accepted"),
+    ):
+        with pytest.raises(PlannerError) as e:
+            await pc.plan(bad)
+        assert e.value.status == 422 and msg in e.value.body["detail"]
+    # the pixel-only ablation cannot work without a goal image
+    no_goal = req.model_copy(update={"method": "vlmpc-pd", "task": env.task})
+    if env.task.goal_image is None:
+        with pytest.raises(PlannerError) as e:
+            await pc.plan(no_goal)
+        assert e.value.status == 422
