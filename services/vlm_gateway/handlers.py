@@ -135,11 +135,13 @@ async def _rules_localize(
         for n in (t.target, t.destination or "", *t.avoid)
         if n
     }
-    state, loc = await _scene_state(gw, spec, p, [c for c in scene if c in involved])
+    state, loc = await _scene_state(gw, spec, p, list(scene))
     i = rules.current_subtask(subtasks, _start_index(gw, p, subtasks), state, gw.rules)
     goal = rules.sub_goal_of(subtasks[i])
     goal_box = rules.region_box(goal, state.boxes)
-    avoid = list(dict.fromkeys(a for t in subtasks for a in t.avoid))
+    # interference: what the instruction says to avoid, and every other object of the scene
+    others = [c for c in scene if c not in involved]
+    avoid = list(dict.fromkeys([*(a for t in subtasks for a in t.avoid), *others]))
     wanted = [GRIPPER, goal.partition(":")[0], *avoid]
     result = LocalizeResult(
         end_effector=state.boxes.get(GRIPPER),

@@ -20,6 +20,7 @@ from services.common.gateway_api import SubTask
 DEFAULT_VOCABULARY = Path(__file__).resolve().parents[1] / "common" / "vocabulary.json"
 GRIPPER = "gripper"
 TOOL_WORDS = ("towel", "cloth", "rag", "sponge")
+MESS_WORDS = ("spill", "water", "mess", "liquid", "puddle")
 REGIONS = {
     "top left": "top_left",
     "top right": "top_right",
@@ -155,8 +156,10 @@ def _region(text: str) -> str | None:
     return None
 
 
-@rule("put", "place", "drop", "stack", "transfer")
+@rule("put", "place", "drop", "stack", "transfer", "move", "bring", "carry")
 def _put(c: Clause, scene: tuple[str, ...], vocab: Vocabulary) -> list[SubTask]:
+    if _region(c.text):  # "put the block in the top left corner of the board": a push task
+        return _push(c, scene, vocab)
     if len(c.objects) < 2:
         return [SubTask(verb="pick", target=c.objects[0], avoid=c.avoid)] if c.objects else []
     obj, dest = c.objects[0], c.objects[1]
@@ -171,7 +174,7 @@ def _pick(c: Clause, scene: tuple[str, ...], vocab: Vocabulary) -> list[SubTask]
     return [SubTask(verb="pick", target=c.objects[0], avoid=c.avoid)] if c.objects else []
 
 
-@rule("push", "press", "hit", "slide", "move", "shove", "nudge", "bring")
+@rule("push", "press", "hit", "slide", "shove", "nudge")
 def _push(c: Clause, scene: tuple[str, ...], vocab: Vocabulary) -> list[SubTask]:
     if not c.objects:
         return []
@@ -196,6 +199,8 @@ def _push(c: Clause, scene: tuple[str, ...], vocab: Vocabulary) -> list[SubTask]
 def _wipe(c: Clause, scene: tuple[str, ...], vocab: Vocabulary) -> list[SubTask]:
     tool = _tool(scene, vocab)
     surfaces = [o for o in c.objects if o != tool]
+    if not surfaces:  # "clean the table": what there is to clean is the scene's spill
+        surfaces = [n for n in scene if any(w in vocab.classes[n].synonyms for w in MESS_WORDS)]
     if tool is None or not surfaces:
         return [SubTask(verb="wipe", target=o, avoid=c.avoid) for o in c.objects[:1]]
     return [

@@ -22,12 +22,14 @@ SHAPE_ROUNDNESS = {"sphere": 1.0, "bowl": 0.9, "button": 0.9, "cylinder": 0.6, "
 
 @dataclass(frozen=True)
 class SegmentParams:
-    max_residual: float = 0.12
+    max_residual: float = 0.04
     """Colour residual ``|p/|c| − k·ĉ|`` allowed, as a fraction of the colour's norm."""
     min_gain: float = 0.45
     max_gain: float = 1.25
     min_area_frac: float = 2e-4
-    """Components smaller than this fraction of the image are edge noise."""
+    """Components smaller than this fraction of the image are edge noise..."""
+    min_area_rel: float = 0.02
+    """... and so are those under this fraction of the class's largest component."""
 
 
 @dataclass(frozen=True)
@@ -50,7 +52,10 @@ def label_pixels(
     cc = (c * c).sum(1)  # C
     gain = (p @ c.T) / cc  # N×C: best k for each colour (least squares)
     resid = np.linalg.norm(p[:, None, :] - gain[..., None] * c[None], axis=2) / np.sqrt(cc)
-    ok = (gain >= params.min_gain) & (gain <= params.max_gain) & (resid <= params.max_residual)
+    # greyish colours sit close to the grey robot and background: they get a tighter tolerance
+    chroma = (c.max(1) - c.min(1)) / np.maximum(c.max(1), 1.0)
+    tol = params.max_residual * np.minimum(1.0, chroma / 0.5)
+    ok = (gain >= params.min_gain) & (gain <= params.max_gain) & (resid <= tol)
     resid = np.where(ok, resid, np.inf)
     best = resid.argmin(1)
     best_res = resid[np.arange(len(best)), best]
@@ -90,8 +95,10 @@ class ColourSegmenter:
             mask = labels == i
             if not mask.any():
                 continue
-            n, comp, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), 8)
-            keep = [j for j in range(1, n) if stats[j, cv2.CC_STAT_AREA] >= min_area]
+            _, comp, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), 8)
+            areas = stats[1:, cv2.CC_STAT_AREA]
+            floor = max(min_area, self.params.min_area_rel * float(areas.max()))
+            keep = [j + 1 for j in np.flatnonzero(areas >= floor)]
             if not keep:
                 continue
             if len(names) == 1:
@@ -101,10 +108,10 @@ class ColourSegmenter:
             for name, comps in groups.items():
                 m = np.isin(comp, comps)
                 ys, xs = np.nonzero(m)
-                fit = 1.0 - float(np.mean(resid[m])) / self.params.max_residual
+                fit = 1.0 - min(1.0, float(np.mean(resid[m])) / self.params.max_residual)
                 area_score = min(1.0, len(xs) / (4.0 * min_area))
                 score = float(np.clip(0.5 + 0.5 * fit * area_score, 0.0, 1.0))
-                box = (float(xs.min()), float(ys.min()), float(xs.max() + 1), float(ys.max() + 1))
+                box = (float(xs.min()), float(ys.min()), float(xs.max()), float(ys.max()))
                 out[name] = Detection(name, box, score, m)
         return out
 
