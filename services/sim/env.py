@@ -49,6 +49,7 @@ class SimEnv:
         image_size: tuple[int, int] = (128, 128),
         camera: CameraConfig | None = None,
         limits: Limits | None = None,
+        low_poly_robot: bool = True,
     ) -> None:
         if task not in TASKS:
             raise KeyError(f"unknown task {task!r}; known: {', '.join(sorted(TASKS))}")
@@ -60,7 +61,7 @@ class SimEnv:
         self.world = World(camera)
         with self.world.no_rendering():
             self.world.add_table(TABLE_X_M, TABLE_Y_M)
-            self.robot = Panda(self.world, colour("gripper"), self.limits)
+            self.robot = Panda(self.world, colour("gripper"), self.limits, low_poly_robot)
             self.task: Task = TASKS[task](self.world, self.robot, np.random.default_rng(seed))
             self.task.build()
         self.robot.drive()
@@ -151,7 +152,8 @@ class SimEnv:
         w, h = size or self.image_size
         f = self.render_frame((w, h))
         cam = self.camera((w, h))
-        return Observation(
+        # built without re-validation: decoding the PNG we just encoded would double the cost
+        return Observation.model_construct(
             rgb=codecs.encode_png(f.rgb),
             depth=codecs.encode_npy_b64(f.depth),
             intrinsics=cam.K.tolist(),

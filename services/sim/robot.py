@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+import hashlib
+import os
+import tempfile
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import pybullet as pb
+import pybullet_data
 
 from services.sim.world import World, rgba
 
@@ -41,6 +46,25 @@ class ArmState:
     clipped: dict[str, bool] = field(default_factory=dict)
 
 
+def low_poly_panda_urdf() -> str:
+    """The stock Panda URDF drawn with its collision meshes (~50× fewer triangles).
+
+    TinyRenderer's cost is dominated by the arm's visual meshes (MBs of OBJ); the collision hulls
+    keep the silhouette, and the colours are ours anyway. Written once per process, atomically.
+    """
+    root = Path(pybullet_data.getDataPath()) / "franka_panda"
+    text = (root / "panda.urdf").read_text()
+    text = text.replace("meshes/visual/", "meshes/collision/")
+    text = text.replace("package://", f"{root.as_posix()}/")
+    digest = hashlib.sha256(text.encode()).hexdigest()[:12]
+    path = Path(tempfile.gettempdir()) / f"vlmpc-sim-panda-{digest}.urdf"
+    if not path.exists():
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    return str(path)
+
+
 def axis_angle_matrix(rotvec: np.ndarray) -> np.ndarray:
     """Rodrigues' formula: axis-angle vector → rotation matrix."""
     theta = float(np.linalg.norm(rotvec))
@@ -73,13 +97,18 @@ def matrix_to_quat(R: np.ndarray) -> list[float]:
 class Panda:
     """The arm on the world's table; ``apply`` turns one clipped action into joint targets."""
 
-    def __init__(self, world: World, gripper_rgb: tuple[int, int, int], limits: Limits) -> None:
+    def __init__(
+        self,
+        world: World,
+        gripper_rgb: tuple[int, int, int],
+        limits: Limits,
+        low_poly: bool = True,
+    ) -> None:
         self.world = world
         self.c = world.client
         self.limits = limits
-        self.uid = world.load_urdf(
-            "panda", "franka_panda/panda.urdf", useFixedBase=True, basePosition=[0, 0, 0]
-        )
+        urdf = low_poly_panda_urdf() if low_poly else "franka_panda/panda.urdf"
+        self.uid = world.load_urdf("panda", urdf, useFixedBase=True, basePosition=[0, 0, 0])
         info = [self.c.getJointInfo(self.uid, j) for j in ARM_JOINTS]
         self._lower = [i[8] for i in info]
         self._upper = [i[9] for i in info]

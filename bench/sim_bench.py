@@ -1,0 +1,108 @@
+"""Sim speed: step latency (IK + physics + render) and oracle rollout throughput.
+
+    python -m bench.sim_bench [--steps 100] [--size 128] [--rollout-size 64]
+
+Prints p50/p95 of one ``env.step`` at 128×128 (IK, 24 physics substeps, TinyRenderer RGB+depth,
+PNG/npy encoding of the Observation) and the same without the encoding, a bare
+``getCameraImage`` at the same size in the same run (the floor), and rollout frames/s at 64×64.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import pybullet as pb
+
+from services.sim.core import make_env
+
+
+def pct(xs: list[float], q: float) -> float:
+    return float(np.percentile(np.asarray(xs) * 1000.0, q))
+
+
+def row(name: str, xs: list[float]) -> None:
+    print(f"  {name:<40} p50 {pct(xs, 50):6.2f} ms  p95 {pct(xs, 95):6.2f} ms")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--task", default="put_in_bowl")
+    ap.add_argument("--steps", type=int, default=100)
+    ap.add_argument("--size", type=int, default=128)
+    ap.add_argument("--rollout-size", type=int, default=64)
+    ap.add_argument("--rollout", default="10x10", help="N x T")
+    args = ap.parse_args(argv)
+    rng = np.random.default_rng(0)
+    s = args.size
+    env = make_env(args.task, 0, (s, s))
+
+    def random_action() -> np.ndarray:
+        a = rng.uniform(-0.03, 0.03, 7)
+        a[3:6] *= 3
+        a[6] = float(rng.random() > 0.5)
+        return a
+
+    full, bare_step, render, camera = [], [], [], []
+    for i in range(args.steps):
+        if i % 30 == 0:  # keep the arm inside the workspace, away from the limits
+            env.robot.teleport(np.array([0.5, 0.0, 0.2]), np.diag([1.0, -1, -1]), False)
+        t0 = time.perf_counter()
+        env.step(random_action())
+        t1 = time.perf_counter()
+        env.act(random_action())
+        t2 = time.perf_counter()
+        env.world.render(s, s)
+        t3 = time.perf_counter()
+        env.world.client.getCameraImage(
+            s,
+            s,
+            env.world._view,
+            env.world.client.computeProjectionMatrixFOV(42, 1, 0.05, 4),
+            shadow=0,
+            renderer=pb.ER_TINY_RENDERER,
+            flags=pb.ER_NO_SEGMENTATION_MASK,
+        )
+        t4 = time.perf_counter()
+        full.append(t1 - t0)
+        bare_step.append(t2 - t1)
+        render.append(t3 - t2)
+        camera.append(t4 - t3)
+    print(f"task {args.task}, {args.steps} steps, image {s}x{s}")
+    row("step (IK + physics + render + encode)", full)
+    row("act  (IK + physics, no render)", bare_step)
+    row("render (RGB + metric depth)", render)
+    row("bare getCameraImage, same scene", camera)
+    print(f"  step p50 / bare getCameraImage p50 = {pct(full, 50) / pct(camera, 50):.2f}")
+    stock = make_env(args.task, 0, (s, s), low_poly_robot=False)
+    stock_render = []
+    for _ in range(max(10, args.steps // 5)):
+        t0 = time.perf_counter()
+        stock.world.render(s, s)
+        stock_render.append(time.perf_counter() - t0)
+    stock.close()
+    row("render with the stock Panda meshes", stock_render)
+    n, t = (int(v) for v in args.rollout.split("x"))
+    actions = np.stack([np.stack([random_action() for _ in range(t)]) for _ in range(n)])
+    r = args.rollout_size
+    env.rollout(actions[:1, :2], (r, r))  # warm-up
+    t0 = time.perf_counter()
+    frames = env.rollout(actions, (r, r))
+    dt = time.perf_counter() - t0
+    bare = []
+    for _ in range(20):
+        t1 = time.perf_counter()
+        env.world.render(r, r)
+        bare.append(time.perf_counter() - t1)
+    fps = frames.shape[0] * frames.shape[1] / dt
+    print(
+        f"rollout {n}x{t} at {r}x{r}: {dt:.2f} s, {fps:.1f} frames/s "
+        f"(render alone {1000 / pct(bare, 50):.1f} frames/s)"
+    )
+    env.close()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
