@@ -1,0 +1,207 @@
+"""Reports of an evaluation run: CSV, Markdown tables in the paper's layout, plots, README."""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections import defaultdict
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")  # headless: files only
+import matplotlib.pyplot as plt
+
+CSV_FIELDS = (
+    "task",
+    "method",
+    "task_input",
+    "seed",
+    "success",
+    "steps",
+    "wall_time_s",
+    "vlm_calls",
+    "cache_hits",
+    "interference_moved",
+    "error",
+)
+README_START = "<!-- results:start -->"
+README_END = "<!-- results:end -->"
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95 % Wilson score interval of a success rate (sane at 0 % and 100 %, unlike ±1.96·SE)."""
+    if n == 0:
+        return (0.0, 0.0)
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+@dataclass
+class Cell:
+    n: int = 0
+    successes: int = 0
+    time_sum_s: float = 0.0
+    success_time_sum_s: float = 0.0
+    errors: int = 0
+
+    def add(self, r: Mapping[str, Any]) -> None:
+        self.n += 1
+        ok = bool(r.get("success"))
+        self.successes += ok
+        t = float(r.get("wall_time_s") or 0.0)
+        self.time_sum_s += t
+        self.success_time_sum_s += t if ok else 0.0
+        self.errors += bool(r.get("error"))
+
+    @property
+    def rate(self) -> float:
+        return self.successes / self.n if self.n else 0.0
+
+    @property
+    def mean_time_s(self) -> float:
+        return self.time_sum_s / self.n if self.n else float("nan")
+
+
+def aggregate(
+    results: Iterable[Mapping[str, Any]], by: Sequence[str]
+) -> dict[tuple[Any, ...], Cell]:
+    cells: dict[tuple[Any, ...], Cell] = defaultdict(Cell)
+    for r in results:
+        cells[tuple(r[k] for k in by)].add(r)
+    return dict(cells)
+
+
+def write_csv(results: Sequence[Mapping[str, Any]], path: Path) -> None:
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=CSV_FIELDS, extrasaction="ignore")
+        w.writeheader()
+        for r in sorted(
+            results, key=lambda r: (r["task"], r["method"], r["task_input"], r["seed"])
+        ):
+            w.writerow({k: r.get(k, "") for k in CSV_FIELDS})
+
+
+def _order(values: Iterable[str], preferred: Sequence[str]) -> list[str]:
+    vs = set(values)
+    return [v for v in preferred if v in vs] + sorted(vs - set(preferred))
+
+
+def markdown_tables(
+    results: Sequence[Mapping[str, Any]], tasks: Sequence[str], methods: Sequence[str]
+) -> str:
+    """Success rate (%) and mean episode time (s) per task and method, per task input."""
+    out: list[str] = []
+    for task_input in _order({r["task_input"] for r in results}, ("language", "goal")):
+        rows = [r for r in results if r["task_input"] == task_input]
+        cells = aggregate(rows, ("method", "task"))
+        ts = _order({r["task"] for r in rows}, tasks)
+        ms = _order({r["method"] for r in rows}, methods)
+        out.append(f"**Task input: {task_input}** — success rate % (n) · mean episode time s\n")
+        out.append("| method | " + " | ".join(ts) + " |")
+        out.append("|---|" + "---|" * len(ts))
+        for m in ms:
+            line = [m]
+            for t in ts:
+                c = cells.get((m, t))
+                line.append(
+                    "—" if c is None else f"{100 * c.rate:.0f} ({c.n}) · {c.mean_time_s:.1f}"
+                )
+            out.append("| " + " | ".join(line) + " |")
+        out.append("")
+    return "\n".join(out)
+
+
+def plot_success(
+    results: Sequence[Mapping[str, Any]], tasks: Sequence[str], methods: Sequence[str], path: Path
+) -> None:
+    cells = aggregate(results, ("method", "task"))
+    ts = _order({r["task"] for r in results}, tasks)
+    ms = _order({r["method"] for r in results}, methods)
+    fig, ax = plt.subplots(figsize=(max(6, 1.6 * len(ts)), 4))
+    width = 0.8 / max(1, len(ms))
+    for i, m in enumerate(ms):
+        xs, ys, lo, hi = [], [], [], []
+        for j, t in enumerate(ts):
+            c = cells.get((m, t))
+            if c is None:
+                continue
+            a, b = wilson_interval(c.successes, c.n)
+            xs.append(j + i * width)
+            ys.append(100 * c.rate)
+            lo.append(100 * (c.rate - a))
+            hi.append(100 * (b - c.rate))
+        ax.bar(xs, ys, width, yerr=[lo, hi], capsize=2, label=m)
+    ax.set_xticks([j + 0.4 - width / 2 for j in range(len(ts))], ts, rotation=20)
+    ax.set_ylabel("success rate % (95 % Wilson CI)")
+    ax.set_ylim(0, 105)
+    ax.legend(fontsize=7, ncols=3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_time(
+    results: Sequence[Mapping[str, Any]], tasks: Sequence[str], methods: Sequence[str], path: Path
+) -> None:
+    cells = aggregate(results, ("method", "task"))
+    ts = _order({r["task"] for r in results}, tasks)
+    ms = _order({r["method"] for r in results}, methods)
+    fig, ax = plt.subplots(figsize=(max(6, 1.6 * len(ts)), 4))
+    width = 0.8 / max(1, len(ms))
+    for i, m in enumerate(ms):
+        pts = [
+            (j + i * width, cells[(m, t)].mean_time_s) for j, t in enumerate(ts) if (m, t) in cells
+        ]
+        if pts:
+            ax.bar([p[0] for p in pts], [p[1] for p in pts], width, label=m)
+    ax.set_xticks([j + 0.4 - width / 2 for j in range(len(ts))], ts, rotation=20)
+    ax.set_ylabel("mean episode wall time (s)")
+    ax.legend(fontsize=7, ncols=3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_latency(results: Sequence[Mapping[str, Any]], methods: Sequence[str], path: Path) -> None:
+    """Mean per-step latency by component (from each episode's ``latency_ms`` means)."""
+    sums: dict[str, dict[str, float]] = defaultdict(lambda: defaultdict(float))
+    counts: dict[str, int] = defaultdict(int)
+    for r in results:
+        lat = r.get("latency_ms") or {}
+        if not lat:
+            continue
+        counts[r["method"]] += 1
+        for k, v in lat.items():
+            sums[r["method"]][k] += float(v)
+    ms = _order(counts, methods)
+    parts = sorted({k for m in ms for k in sums[m]})
+    fig, ax = plt.subplots(figsize=(max(6, 1.2 * len(ms)), 4))
+    bottom = [0.0] * len(ms)
+    for part in parts:
+        vals = [sums[m][part] / counts[m] for m in ms]
+        ax.bar(ms, vals, bottom=bottom, label=part)
+        bottom = [b + v for b, v in zip(bottom, vals, strict=True)]
+    ax.set_ylabel("mean latency per planning step (ms)")
+    ax.tick_params(axis="x", rotation=20)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def update_readme(readme: Path, section: str) -> bool:
+    """Replace the text between the results markers; False when the markers are missing."""
+    text = readme.read_text()
+    if README_START not in text or README_END not in text:
+        return False
+    head, rest = text.split(README_START, 1)
+    _, tail = rest.split(README_END, 1)
+    readme.write_text(f"{head}{README_START}\n{section.rstrip()}\n{README_END}{tail}")
+    return True

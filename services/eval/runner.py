@@ -1,0 +1,138 @@
+"""Run the evaluation matrix against the planner service: parallel, resumable, with progress."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections import defaultdict
+from collections.abc import Iterator, Sequence
+from typing import Any
+
+import httpx
+import orjson
+from tqdm import tqdm
+
+from services.common.planner_api import EpisodeCreate, PlannerClient, PlannerError
+from services.eval.matrix import EpisodeKey, RunDir
+
+
+def _gateway_meta(node: Any) -> Iterator[dict[str, Any]]:
+    """Every gateway answer recorded in a step trace (dicts carrying ``backend`` and ``cache``)."""
+    if isinstance(node, dict):
+        if "backend" in node and "cache" in node:
+            yield node
+        for v in node.values():
+            yield from _gateway_meta(v)
+    elif isinstance(node, list):
+        for v in node:
+            yield from _gateway_meta(v)
+
+
+def summarise_steps(steps: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """VLM calls, cache hits and the mean latency per component over an episode's steps."""
+    calls = hits = 0
+    lat: dict[str, float] = defaultdict(float)
+    for s in steps:
+        for meta in _gateway_meta(s.get("trace", s)):
+            calls += 1
+            hits += meta.get("cache") == "hit"
+        timings = s.get("timings") or {}
+        for k in ("observe_ms", "act_ms"):
+            lat[k.removesuffix("_ms")] += float(timings.get(k, 0.0))
+        for k, v in (timings.get("planner") or {}).items():
+            lat[k.removesuffix("_ms")] += float(v)
+    n = max(1, len(steps))
+    return {
+        "vlm_calls": calls,
+        "cache_hits": hits,
+        "latency_ms": {k: round(v / n, 2) for k, v in lat.items()},
+    }
+
+
+async def run_episode(
+    planner: PlannerClient, key: EpisodeKey, max_steps: int | None, keep_gif: bool, run: RunDir
+) -> dict[str, Any]:
+    t0 = time.perf_counter()
+    ep = await planner.create_episode(
+        EpisodeCreate(
+            task=key.task,
+            method=key.method,
+            seed=key.seed,
+            max_steps=max_steps,
+            use_goal_image=key.task_input == "goal",
+        )
+    )
+    steps: list[dict[str, Any]] = []
+    try:
+        done = ep.done
+        while not done:
+            res = await planner.step(ep.id)
+            steps.append(res.model_dump(mode="json"))
+            done = res.done
+        status = await planner.status(ep.id)
+        if keep_gif:
+            (run.gifs / f"{key.slug}.gif").write_bytes(await planner.video(ep.id))
+    finally:
+        await planner.delete(ep.id)
+    return {
+        "task": key.task,
+        "method": key.method,
+        "task_input": key.task_input,
+        "seed": key.seed,
+        "success": status.success,
+        "steps": status.steps,
+        "max_steps": status.max_steps,
+        "wall_time_s": round(time.perf_counter() - t0, 3),
+        "interference_moved": status.interference_moved,
+        "instruction": status.instruction,
+        **summarise_steps(steps),
+    }
+
+
+async def run_matrix(
+    keys: Sequence[EpisodeKey],
+    run: RunDir,
+    planner_url: str,
+    parallel: int = 2,
+    max_steps: int | None = None,
+    gifs_per_cell: int = 1,
+) -> dict[str, int]:
+    """Run every key not finished yet; returns counts of done / skipped / failed episodes."""
+    pending = [k for k in keys if not run.done(k)]
+    skipped = len(keys) - len(pending)
+    seeds_by_cell: dict[tuple[str, str, str], list[int]] = defaultdict(list)
+    for k in sorted(keys):
+        seeds_by_cell[(k.task, k.method, k.task_input)].append(k.seed)
+    sem = asyncio.Semaphore(max(1, parallel))
+    counts = {"done": 0, "skipped": skipped, "failed": 0}
+    errors = run.path / "errors.jsonl"
+    bar = tqdm(total=len(pending), desc=f"eval {run.path.name}", unit="ep", dynamic_ncols=True)
+    if skipped:
+        tqdm.write(f"resuming: {skipped} finished episodes kept, {len(pending)} to run")
+
+    async with PlannerClient(planner_url, timeout_s=600.0) as planner:
+
+        async def one(key: EpisodeKey) -> None:
+            async with sem:
+                keep = (
+                    key.seed
+                    in seeds_by_cell[(key.task, key.method, key.task_input)][:gifs_per_cell]
+                )
+                try:
+                    result = await run_episode(planner, key, max_steps, keep, run)
+                except (PlannerError, httpx.HTTPError) as e:
+                    # not saved: a failed episode is rerun by the next (resumed) run
+                    counts["failed"] += 1
+                    with errors.open("ab") as f:
+                        f.write(orjson.dumps({"episode": key.slug, "error": repr(e)}) + b"\n")
+                    tqdm.write(f"{key.slug}: {e!r}")
+                else:
+                    run.save(key, result)
+                    counts["done"] += 1
+                    bar.set_postfix_str(f"{key.slug} {'ok' if result['success'] else 'fail'}")
+                bar.update(1)
+
+        await asyncio.gather(*(one(k) for k in pending))
+    bar.close()
+    print(f"finished: {counts['done']} run, {counts['skipped']} kept, {counts['failed']} failed")
+    return counts

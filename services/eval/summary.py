@@ -1,0 +1,125 @@
+"""From a run folder to its reports: CSV, tables, plots, ablation findings, README section."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from services.eval.matrix import METHODS, TASKS, RunDir
+from services.eval.report import (
+    Cell,
+    aggregate,
+    markdown_tables,
+    plot_latency,
+    plot_success,
+    plot_time,
+    update_readme,
+    write_csv,
+)
+
+MULTI_SUBGOAL = ("put_in_bowl", "wipe_spill", "long_horizon")
+"""Tasks whose goal image alone misleads a pixel cost (paper §3.3: 'from position A to B')."""
+
+# The paper's real-robot numbers for our nearest analogues (Tables 4 and 5; language input).
+PAPER = {
+    ("put_in_bowl", "put banana"): {
+        "vlmpc": (60.00, 203.9),
+        "vlmpc-rs": (40.0, 389.5),
+        "vlmpc-pd": (0.0, None),
+        "vlmpc-vs": (46.67, 297.3),
+        "traj-vlmpc": (80.00, 105.9),
+    },
+    ("wipe_spill", "wipe water"): {
+        "vlmpc": (36.67, 289.3),
+        "vlmpc-rs": (13.33, 573.9),
+        "vlmpc-pd": (0.0, None),
+        "vlmpc-vs": (10.00, 543.9),
+        "traj-vlmpc": (66.67, 126.6),
+    },
+}
+
+
+def _cmp(a: Cell | None, b: Cell | None) -> tuple[float, float] | None:
+    return None if a is None or b is None else (a.rate - b.rate, a.mean_time_s - b.mean_time_s)
+
+
+def ablation_findings(results: Sequence[Mapping[str, Any]]) -> list[str]:
+    """The paper's ablation claims, checked on this run: each line says holds / does not hold."""
+    cells = aggregate(results, ("method", "task"))
+    tasks = sorted({r["task"] for r in results})
+    lines: list[str] = []
+
+    def verdict(ok: bool) -> str:
+        return "holds" if ok else "does not hold"
+
+    rs = [(t, _cmp(cells.get(("vlmpc-rs", t)), cells.get(("vlmpc", t)))) for t in tasks]
+    rs = [(t, d) for t, d in rs if d is not None]
+    if rs:
+        ok = all(d[0] <= 0 and d[1] >= 0 for _, d in rs)
+        detail = ", ".join(f"{t}: Δrate {100 * d[0]:+.0f} pts, Δtime {d[1]:+.1f} s" for t, d in rs)
+        lines.append(
+            f"- VLMPC-RS succeeds less and needs more time than VLMPC: {verdict(ok)} ({detail})"
+        )
+    pd = [(t, cells.get(("vlmpc-pd", t)), cells.get(("vlmpc", t))) for t in MULTI_SUBGOAL]
+    pd = [(t, a, b) for t, a, b in pd if a is not None and b is not None]
+    if pd:
+        ok = all(a.rate < b.rate for _, a, b in pd)
+        detail = ", ".join(f"{t}: {100 * a.rate:.0f} % vs {100 * b.rate:.0f} %" for t, a, b in pd)
+        lines.append(
+            f"- VLMPC-PD fails on multi-sub-goal tasks (below VLMPC): {verdict(ok)} ({detail})"
+        )
+    tr = [(t, _cmp(cells.get(("traj-vlmpc", t)), cells.get(("vlmpc", t)))) for t in tasks]
+    tr = [(t, d) for t, d in tr if d is not None]
+    if tr:
+        ok = all(d[0] >= 0 and d[1] <= 0 for _, d in tr)
+        detail = ", ".join(f"{t}: Δrate {100 * d[0]:+.0f} pts, Δtime {d[1]:+.1f} s" for t, d in tr)
+        lines.append(
+            f"- Traj-VLMPC is faster and at least as successful as VLMPC: {verdict(ok)} ({detail})"
+        )
+    return lines or ["- (not enough methods in this run to check the ablation claims)"]
+
+
+def paper_table(results: Sequence[Mapping[str, Any]]) -> str:
+    cells = aggregate(results, ("method", "task"))
+    out = [
+        "| task (paper analogue) | method | ours: success % · time s | paper: success % · time s |",
+        "|---|---|---|---|",
+    ]
+    for (task, analogue), rows in PAPER.items():
+        for method, (rate, t) in rows.items():
+            c = cells.get((method, task))
+            ours = "—" if c is None else f"{100 * c.rate:.0f} · {c.mean_time_s:.1f}"
+            paper = f"{rate:.0f} · {'—' if t is None else f'{t:.0f}'}"
+            out.append(f"| {task} ({analogue}) | {method} | {ours} | {paper} |")
+    return "\n".join(out)
+
+
+def write_reports(run: RunDir, readme: Path | None = None) -> str:
+    results = run.results()
+    if not results:
+        return f"no finished episodes under {run.episodes}"
+    write_csv(results, run.path / "results.csv")
+    tables = markdown_tables(results, TASKS, METHODS)
+    findings = "\n".join(ablation_findings(results))
+    plot_success(results, TASKS, METHODS, run.path / "success.png")
+    plot_time(results, TASKS, METHODS, run.path / "time.png")
+    plot_latency(results, METHODS, run.path / "latency.png")
+    n = len(results)
+    seeds = sorted({r["seed"] for r in results})
+    body = (
+        f"{n} episodes, seeds {seeds[0]}–{seeds[-1]} ({len(seeds)} per cell at most), "
+        f"from `{run.path}`.\n\n{tables}\n**Paper's ablation claims, checked here**\n\n"
+        f"{findings}\n\n**Next to the paper** (real robot, nearest analogue task; the paper's "
+        f"times include real-robot motion and GPT-4V calls)\n\n{paper_table(results)}\n\n"
+        f"![success](success.png) ![time](time.png) ![latency](latency.png)\n"
+    )
+    (run.path / "RESULTS.md").write_text(f"# Evaluation `{run.path.name}`\n\n{body}")
+    if readme is not None:
+        rel = run.path.as_posix()
+        section = body.replace("](success.png)", f"]({rel}/success.png)")
+        section = section.replace("](time.png)", f"]({rel}/time.png)")
+        section = section.replace("](latency.png)", f"]({rel}/latency.png)")
+        if not update_readme(readme, section):
+            return f"{readme} has no results markers; wrote {run.path / 'RESULTS.md'}"
+    return body

@@ -1,0 +1,88 @@
+"""The evaluation matrix, resumable run folder and reports, on hand-made episode results."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from services.eval.matrix import EpisodeKey, RunDir, build_matrix, parse_names, parse_seeds
+from services.eval.report import README_END, README_START, wilson_interval
+from services.eval.summary import ablation_findings, write_reports
+
+
+def test_seed_and_name_parsing() -> None:
+    assert parse_seeds("0-3,7,2") == [0, 1, 2, 3, 7]
+    with pytest.raises(ValueError):
+        parse_seeds("5-2")
+    assert parse_names("vlmpc,traj-vlmpc", ("vlmpc", "traj-vlmpc", "x"), "method") == [
+        "vlmpc",
+        "traj-vlmpc",
+    ]
+    with pytest.raises(ValueError, match="unknown method: nope"):
+        parse_names("nope", ("vlmpc",), "method")
+    keys = build_matrix(["a", "b"], ["m"], ["language"], [0, 1, 2])
+    assert len(keys) == 6 and keys[0] == EpisodeKey("a", "m", "language", 0)
+
+
+def test_wilson_interval_bounds() -> None:
+    lo, hi = wilson_interval(10, 10)
+    assert hi == 1.0 and 0.65 < lo < 0.75  # 10/10 is not a certainty
+    lo, hi = wilson_interval(0, 10)
+    assert lo == 0.0 and 0.25 < hi < 0.35
+    lo, hi = wilson_interval(5, 10)
+    assert lo < 0.5 < hi
+
+
+def _result(task: str, method: str, seed: int, success: bool, t: float) -> dict[str, object]:
+    return {
+        "task": task,
+        "method": method,
+        "task_input": "language",
+        "seed": seed,
+        "success": success,
+        "steps": 10,
+        "wall_time_s": t,
+        "vlm_calls": 3,
+        "cache_hits": 1,
+        "interference_moved": False,
+        "latency_ms": {"gateway": 5.0, "predictor": 50.0},
+    }
+
+
+def test_run_dir_resume_and_reports(tmp_path: Path) -> None:
+    run = RunDir(tmp_path, "r")
+    k = EpisodeKey("put_in_bowl", "vlmpc", "language", 3)
+    assert not run.done(k)
+    rows = [
+        _result("put_in_bowl", "vlmpc", 0, True, 10.0),
+        _result("put_in_bowl", "vlmpc", 1, True, 12.0),
+        _result("put_in_bowl", "vlmpc-rs", 0, False, 30.0),
+        _result("put_in_bowl", "vlmpc-rs", 1, True, 20.0),
+        _result("put_in_bowl", "vlmpc-pd", 0, False, 5.0),
+        _result("put_in_bowl", "vlmpc-pd", 1, False, 5.0),
+    ]
+    for i, r in enumerate(rows):
+        run.save(EpisodeKey(str(r["task"]), str(r["method"]), "language", i), r)
+    assert run.done(EpisodeKey("put_in_bowl", "vlmpc", "language", 0))
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# x\n{README_START}\nold\n{README_END}\ntail\n")
+    body = write_reports(run, readme=readme)
+    assert "| vlmpc | 100 (2) · 11.0 |" in body
+    assert "| vlmpc-rs | 50 (2) · 25.0 |" in body
+    text = readme.read_text()
+    assert "\nold\n" not in text and "tail" in text and "r/success.png" in text
+    for f in ("results.csv", "success.png", "time.png", "latency.png", "RESULTS.md"):
+        assert (run.path / f).stat().st_size > 0
+    assert len((run.path / "results.csv").read_text().splitlines()) == 7
+
+
+def test_ablation_findings_say_which_hold() -> None:
+    rows = [
+        _result("put_in_bowl", "vlmpc", 0, True, 10.0),
+        _result("put_in_bowl", "vlmpc-rs", 0, True, 5.0),  # faster: claim fails
+        _result("put_in_bowl", "vlmpc-pd", 0, False, 5.0),
+    ]
+    text = "\n".join(ablation_findings(rows))
+    assert "VLMPC-RS succeeds less and needs more time than VLMPC: does not hold" in text
+    assert "VLMPC-PD fails on multi-sub-goal tasks (below VLMPC): holds" in text
