@@ -15,8 +15,8 @@ import argparse
 import asyncio
 import statistics
 import time
-from contextlib import asynccontextmanager
 from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
 from typing import Any
 
 import httpx
@@ -28,8 +28,8 @@ from services.common.schemas import TaskSpec
 from services.planner.base import Clients, EpisodeContext
 from services.planner.settings import PlannerSettings
 from services.planner.traj.config import TrajConfig
-from services.planner.traj.planner import TrajVLMPC
 from services.planner.traj.plan import make_grid, plan_trajectory
+from services.planner.traj.planner import TrajVLMPC
 
 TASKS = ("push_button", "push_off_table", "put_in_bowl", "move_to_area", "wipe_spill",
          "long_horizon")  # fmt: skip
@@ -121,18 +121,21 @@ async def run_episode(
 
 
 async def success_bench(tasks: list[str], seeds: list[int], cfg: TrajConfig, size: int) -> None:
-    print(f"\nsuccess rates: traj-vlmpc, local backend, {size}×{size}, attraction={cfg.attraction}, "
-          f"J={cfg.n_trajectories}, N_T={cfg.n_points}, map {cfg.voxels}³, "
-          f"re-plan every {cfg.replan_every} actions")  # fmt: skip
+    print(
+        f"\nsuccess rates: traj-vlmpc, local backend, {size}×{size}, "
+        f"attraction={cfg.attraction}, J={cfg.n_trajectories}, N_T={cfg.n_points}, "
+        f"map {cfg.voxels}³, re-plan every {cfg.replan_every} actions"
+    )
     async with local_gateway() as gw:
         for task in tasks:
             rows = [await run_episode(task, s, cfg, gw, size) for s in seeds]
             ok = sum(r["success"] for r in rows)
             moved = sum(r["interference_moved"] for r in rows)
             failed = [s for s, r in zip(seeds, rows, strict=True) if not r["success"]]
+            wall = statistics.mean(r["wall_s"] for r in rows)
             print(
                 f"  {task:<15} {ok:>2}/{len(rows)} = {100 * ok / len(rows):5.1f} %   "
-                f"interference moved {moved}   mean wall {statistics.mean(r['wall_s'] for r in rows):5.2f} s   "
+                f"interference moved {moved}   mean wall {wall:5.2f} s   "
                 f"mean steps {statistics.mean(r['steps'] for r in rows):5.1f}   "
                 f"plan p50 {statistics.median(r['plan_ms'] for r in rows):6.1f} ms   "
                 f"failed seeds {failed}",

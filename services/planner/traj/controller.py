@@ -81,7 +81,7 @@ def _advance(p: dict[str, Any]) -> None:
 
 def _next_subtask(p: dict[str, Any], retry: bool) -> None:
     keep = {k: v for k, v in p["memory"].items() if k in ("hang_m", "tool_half_m")}
-    p["memory"] = keep  # locks and sweep plans belong to one attempt
+    p["memory"] = keep  # locks, push lines and sweep plans belong to one attempt
     p["phase"] = p["held"] = p["plans"] = 0
     p["last_ee"] = None
     if retry:
@@ -129,6 +129,9 @@ def current_phase(
                 _advance(p)
                 continue
             return Current(sub, ph, p["sub"], p["phase"])
+        if ph.abort_when is not None and ph.abort_when(objects) and p["retries"] < cfg.max_retries:
+            _next_subtask(p, retry=True)
+            continue
         dist = float(np.linalg.norm(ee - ph.target))
         moved = np.inf if p["last_ee"] is None else float(np.linalg.norm(ee - p["last_ee"]))
         stalled = moved < STALL_M and dist < STALL_NEAR_M

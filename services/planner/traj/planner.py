@@ -39,6 +39,7 @@ from services.planner.traj.viz import value_map_picture
 VOCABULARY = Path(__file__).resolve().parents[2] / "common" / "vocabulary.json"
 GRIPPER = "gripper"
 MAX_MISSING = 3  # re-plans without seeing a needed object before its sub-task is skipped
+SETTLE_PLANS = 1  # holds after the last sub-task before the planner says it is done
 
 
 @cache
@@ -63,6 +64,17 @@ def phrase(name: str) -> str:
 
 def _r(x: Any, nd: int = 4) -> Any:
     return np.round(np.asarray(x, dtype=np.float64), nd).tolist()
+
+
+def ordered_overlays(boxes: dict[str, Box], cur: Current | Missing | None) -> list[Box]:
+    """[e_t, s_t, I_t...]: the gripper, the object the sub-goal is about, then the others."""
+    goal = ""
+    if isinstance(cur, Current):
+        s = cur.subtask
+        held = s.verb in ("place", "wipe")
+        goal = (s.destination or s.target).partition(":")[0] if held else s.target
+    rank = {GRIPPER: 0, goal: 1}
+    return [boxes[n] for n in sorted(boxes, key=lambda n: rank.get(n, 2))]
 
 
 def obstacles_for(
@@ -144,11 +156,14 @@ class TrajVLMPC:
             "objects": {n: o.as_json() for n, o in fresh.items()},
             "ee_m": _r(ee),
         }
-        overlays = list(boxes.values())
+        overlays = ordered_overlays(boxes, cur)
         hold_g = 1.0 if obs.gripper_closed else 0.0
-        if cur is None:
-            trace["event"] = "all sub-tasks done"
-            return self._finish([[0.0] * 6 + [hold_g]], trace, timings, t_start, overlays, True)
+        if cur is None:  # hold a moment first: a released or pushed object is still settling
+            prog["settled"] = prog.get("settled", 0) + 1
+            done = prog["settled"] > SETTLE_PLANS
+            trace["event"] = "all sub-tasks done" if done else "settling"
+            hold = [[0.0] * 6 + [hold_g]] * (1 if done else 2)
+            return self._finish(hold, trace, timings, t_start, overlays, done)
         if isinstance(cur, Missing):
             prog["missing"] = prog.get("missing", 0) + 1
             trace["event"] = f"{cur.name} not seen"

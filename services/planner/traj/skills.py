@@ -23,6 +23,7 @@ PUSH_Z_M = 0.02  # fingertips at most this high above the table when pushing
 FINGER_M = 0.012  # half the closed fingers' thickness along a push
 PRESS_DEPTH_M = 0.014  # below the top face of a button
 PUSH_OVERSHOOT_M = 0.05  # off-table pushes end this far past the edge
+PUSH_OFF_LINE_M = 0.025  # the pushed object this far off the push line: re-approach
 
 
 @dataclass(frozen=True)
@@ -37,6 +38,7 @@ class Phase:
     avoid_also: tuple[str, ...] = ()  # treat these as interference in this phase
     ignore: tuple[str, ...] = ()  # never interference in this phase (target, held object)
     done_when: Callable[[dict[str, GroundedObject]], bool] | None = None
+    abort_when: Callable[[dict[str, GroundedObject]], bool] | None = None  # retry the sub-task
     speed_m: float | None = None  # translation per action, when slower than the default
 
 
@@ -200,29 +202,61 @@ def push_goal(sub: Any, c: SkillContext) -> np.ndarray:
 
 @skill("push", "slide", "move")
 def push(sub: Any, c: SkillContext) -> list[Phase]:
+    """Come down behind the object on the line to its goal, push along the line, lift. The line
+    is fixed for the attempt (re-aiming from a moving object drives the fingers past it); if the
+    object leaves the line the attempt is aborted and re-planned from where the object is."""
     if not sub.destination:
         return press(sub, c)
     o = c.obj(sub.target)
-    goal = push_goal(sub, c)
-    p = o.center[:2]
-    u = (goal - p) / max(float(np.linalg.norm(goal - p)), 1e-9)
-    contact = float(np.abs(o.half_extent[:2] @ u)) + FINGER_M
-    pre = p - u * (contact + 0.03)
+    if "push_line" not in c.memory:
+        goal = push_goal(sub, c)
+        d = goal - o.center[:2]
+        u = d / max(float(np.linalg.norm(d)), 1e-9)
+        contact = float(np.abs(o.half_extent[:2] @ u)) + FINGER_M
+        height = float(o.hi[2] - c.table_z)
+        c.memory["push_line"] = [goal.tolist(), u.tolist(), contact, height]
+    goal, u, contact, height = c.memory["push_line"]
+    goal, u = np.asarray(goal), np.asarray(u)
+    pre = o.center[:2] - u * (contact + 0.03)
     end = goal - u * contact
-    z = c.table_z + min(PUSH_Z_M, 0.6 * float(o.hi[2] - c.table_z))
+    z = c.table_z + min(PUSH_Z_M, 0.6 * height)
     hover = z + c.hover_m * 0.7
-    tol = 0.03 if str(sub.destination) != OFF_TABLE else 0.0
+    on_table = str(sub.destination) != OFF_TABLE
+    dest = str(sub.destination).partition(":")[0]
+    ig = (sub.target, dest)
 
     def arrived(objs: dict[str, GroundedObject]) -> bool:
         q = objs.get(sub.target)
-        return q is not None and float(np.linalg.norm(q.center[:2] - goal)) < tol
+        return on_table and q is not None and float(np.linalg.norm(q.center[:2] - goal)) < 0.03
 
-    dest = str(sub.destination).partition(":")[0]
-    ig = (sub.target, dest)
+    def off_line(objs: dict[str, GroundedObject]) -> bool:
+        q = objs.get(sub.target)
+        if q is None or arrived(objs):
+            return False
+        rel = q.center[:2] - goal
+        return abs(float(rel[0] * u[1] - rel[1] * u[0])) > PUSH_OFF_LINE_M
+
     return [
         Phase("hover", _at(pre, hover), 1.0, 0.02, avoid_also=(sub.target,), ignore=(dest,)),
-        Phase("descend", _at(pre, z), 1.0, 0.008, (sub.target,), (dest,), speed_m=0.03),
-        Phase("push", _at(end, z), 1.0, 0.01, ignore=ig, done_when=arrived, speed_m=0.02),
+        Phase(
+            "descend",
+            _at(pre, z),
+            1.0,
+            0.008,
+            avoid_also=(sub.target,),
+            ignore=(dest,),
+            speed_m=0.03,
+        ),  # fmt: skip
+        Phase(
+            "push",
+            _at(end, z),
+            1.0,
+            0.01,
+            ignore=ig,
+            done_when=arrived,
+            abort_when=off_line,
+            speed_m=0.02,
+        ),  # fmt: skip
         Phase("lift", _at(c.ee[:2], hover), 1.0, 0.02, ignore=ig),
     ]
 

@@ -111,13 +111,20 @@ def interference_term(grid: VoxelGrid, scene: Scene, cfg: TrajConfig) -> torch.T
 
 
 def forbidden_mask(grid: VoxelGrid, scene: Scene, cfg: TrajConfig) -> torch.Tensor:
-    """True under the table (+ clearance) and outside the workspace: (n, n, n) bool."""
+    """True under the table (+ clearance) and outside the workspace: (n, n, n) bool.
+
+    A voxel is forbidden when its centre lies more than one voxel beyond a bound, so that
+    trilinear lookups inside the bounds never blend in a forbidden neighbour (a sweep along the
+    table at 1 cm must not pay for the table under it); points beyond it pay in proportion.
+    """
     ax, ay, az = grid.axes()
+    d = grid.voxel_m
     lo = torch.as_tensor(scene.workspace_lo, dtype=torch.float32)
     hi = torch.as_tensor(scene.workspace_hi, dtype=torch.float32)
-    out_x = (ax < lo[0]) | (ax > hi[0])
-    out_y = (ay < lo[1]) | (ay > hi[1])
-    out_z = (az < max(float(lo[2]), scene.table_z + cfg.table_clearance_m)) | (az > hi[2])
+    floor = max(float(lo[2]), scene.table_z + cfg.table_clearance_m)
+    out_x = (ax < lo[0] - d[0]) | (ax > hi[0] + d[0])
+    out_y = (ay < lo[1] - d[1]) | (ay > hi[1] + d[1])
+    out_z = (az < floor - d[2]) | (az > hi[2] + d[2])
     return out_x[:, None, None] | out_y[None, :, None] | out_z[None, None, :]
 
 

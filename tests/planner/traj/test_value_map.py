@@ -64,11 +64,14 @@ def test_sign_and_peaks() -> None:
 
 def test_forbidden_regions() -> None:
     v, grid = build()
+    dz = float(grid.voxel_m[2])
     assert at(v, grid, [0.5, 0.3, -0.03]) == pytest.approx(CFG.forbidden_value)  # under the table
-    assert at(v, grid, [0.5, 0.3, 0.003]) > 0.5 * CFG.forbidden_value  # in the clearance
-    assert at(v, grid, [0.82, 0.0, 0.2]) == pytest.approx(
-        CFG.forbidden_value
-    )  # beyond the workspace in x
+    # just above table + clearance nothing of the table leaks in through the interpolation
+    assert at(v, grid, [0.5, 0.3, CFG.table_clearance_m + 0.001]) < 0.0
+    assert at(v, grid, [0.5, 0.3, CFG.table_clearance_m - 2.5 * dz]) > 0.5 * CFG.forbidden_value
+    dx = float(grid.voxel_m[0])
+    assert at(v, grid, [0.8 + 2.5 * dx, 0.0, 0.2]) == pytest.approx(CFG.forbidden_value)  # beyond x
+    assert at(v, grid, [0.79, 0.0, 0.2]) < 0.0
     assert at(v, grid, [3.0, 0.0, 0.2]) == 99.0  # off the map: the caller's outside value
 
 
