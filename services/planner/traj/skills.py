@@ -246,7 +246,7 @@ def push(sub: Any, c: SkillContext) -> list[Phase]:
             avoid_also=(sub.target,),
             ignore=(dest,),
             speed_m=0.03,
-        ),  # fmt: skip
+        ),
         Phase(
             "push",
             _at(end, z),
@@ -256,7 +256,7 @@ def push(sub: Any, c: SkillContext) -> list[Phase]:
             done_when=arrived,
             abort_when=off_line,
             speed_m=0.02,
-        ),  # fmt: skip
+        ),
         Phase("lift", _at(c.ee[:2], hover), 1.0, 0.02, ignore=ig),
     ]
 
