@@ -118,7 +118,7 @@ async def _scene_state(
         cls = phrases[ph]
         state.boxes[cls] = best.box.model_copy(update={"label": cls})
         if p.depth is not None and p.camera is not None:
-            c = centre_3d(best, p.depth, p.camera)
+            c = centre_3d(best, p.depth, p.camera, tool=cls == GRIPPER)
             if c is not None:
                 state.centres[cls] = c
     return state, loc
@@ -224,7 +224,7 @@ async def direction(gw: Gateway, spec: Spec, p: Prepared) -> Body:
         if ds:
             state.boxes[ph] = ds[0].box
             if p.depth is not None and p.camera is not None:
-                c = centre_3d(ds[0], p.depth, p.camera)
+                c = centre_3d(ds[0], p.depth, p.camera, tool=ph == GRIPPER)
                 if c is not None:
                     state.centres[ph] = c
     step = rules.direction(

@@ -95,8 +95,10 @@ def key_parts(p: Prepared, backend: str, fingerprint: str) -> list[bytes | str]:
     return parts
 
 
-def centre_3d(det: Detected, depth: np.ndarray, camera: Camera) -> np.ndarray | None:
-    """World point of a detection: median over its mask, else over the box's inner half."""
+def centre_3d(
+    det: Detected, depth: np.ndarray, camera: Camera, tool: bool = False
+) -> np.ndarray | None:
+    """World centre of a detection from its mask's points (else the box's inner half)."""
     if det.mask is not None:
         vs, us = np.nonzero(det.mask)
     else:
@@ -114,4 +116,9 @@ def centre_3d(det: Detected, depth: np.ndarray, camera: Camera) -> np.ndarray | 
     if not ok.any():
         return None
     pts = camera.unproject(np.stack([us[ok], vs[ok]], -1), d[ok])
-    return np.median(pts, axis=0)
+    # mid-range of robust extremes: the visible surface's density does not bias the centre
+    lo, hi = np.percentile(pts, [10, 90], axis=0)
+    centre: np.ndarray = (lo + hi) / 2
+    if tool:  # the gripper acts at its fingertips, the lowest visible points, not its middle
+        centre[2] = np.percentile(pts[:, 2], 5)
+    return centre

@@ -1,0 +1,226 @@
+"""The local backend: instruction parser, colour segmentation on sim renders, rules, endpoints."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from services.common.codecs import encode_npy_b64, encode_png
+from services.common.gateway_api import LocalizeResponse, SubTask
+from services.sim.core import TASKS, make_env
+from services.vlm_gateway import rules
+from services.vlm_gateway.scene import Vocabulary, parse_instruction
+from services.vlm_gateway.segment import ColourSegmenter
+from tests.vlm_gateway.conftest import gateway, request, scene_image
+
+VOCAB = Vocabulary.load()
+
+
+def _st(*items: tuple[str, str, str | None]) -> list[tuple[str, str, str | None]]:
+    return list(items)
+
+
+@pytest.mark.parametrize(
+    ("text", "task", "want"),
+    [
+        ("put the orange cube in the blue bowl", "put_in_bowl",
+         _st(("pick", "cube", None), ("place", "cube", "bowl"))),
+        ("push the red button", "push_button", _st(("push", "red_button", None))),
+        ("push the flat block off the table without moving the upright block", "push_off_table",
+         _st(("push", "flat_block", "off_table"))),
+        ("move the green block to the top left corner of the board", "move_to_area",
+         _st(("reach", "block", None), ("push", "block", "board:top_left"))),
+        ("wipe the spill with the towel, avoid the bottle", "wipe_spill",
+         _st(("pick", "towel", None), ("wipe", "towel", "spill"))),
+        ("put the peach on the plate and then clean the spill", "long_horizon",
+         _st(("pick", "peach", None), ("place", "peach", "plate"), ("pick", "towel", None),
+             ("wipe", "towel", "spill"))),
+        ("grasp the cube and put it in the bowl", "put_in_bowl",
+         _st(("pick", "cube", None), ("place", "cube", "bowl"))),
+    ],
+)  # fmt: skip
+def test_parser_decomposes_instructions(text: str, task: str, want: list[tuple]) -> None:
+    got_task, subtasks = parse_instruction(text, VOCAB)
+    assert got_task == task
+    assert [(s.verb, s.target, s.destination) for s in subtasks] == want
+
+
+def test_parser_reads_avoid_clauses() -> None:
+    _, subtasks = parse_instruction("wipe the spill with the towel, avoid the bottle", VOCAB)
+    assert all(s.avoid == ["bottle"] for s in subtasks)
+    _, subtasks = parse_instruction(
+        "push the flat block off the table without moving the upright block", VOCAB
+    )
+    assert subtasks[0].avoid == ["upright_block"]
+
+
+def test_parser_understands_every_sim_instruction_template() -> None:
+    for name, task in TASKS.items():
+        for template in task.templates:
+            text = template.replace("{c}", "green").format(area="top right corner")
+            got, subtasks = parse_instruction(text, VOCAB)
+            assert got == name, text
+            assert subtasks, text
+
+
+def test_segmentation_matches_sim_ground_truth() -> None:
+    seg = ColourSegmenter(VOCAB)
+    for name in TASKS:
+        env = make_env(name, seed=7, image_size=(96, 96))
+        try:
+            rgb, _ = env.render()
+            truth = env.ground_truth_boxes()
+        finally:
+            env.close()
+        found = seg.detect(rgb, VOCAB.scene(name))
+        for cls, box in truth.items():
+            assert cls in found, (name, cls)
+            x1, y1, x2, y2 = found[cls].box
+            iou = box.iou(type(box)(x1=x1, y1=y1, x2=x2, y2=y2))
+            assert iou > 0.85, (name, cls, iou)
+
+
+def test_segmentation_of_shaded_flat_colours() -> None:
+    img = scene_image(parts={"cube": (10, 10, 19, 25), "gripper": (40, 5, 60, 15)})
+    found = ColourSegmenter(VOCAB).detect(img, ("gripper", "cube", "bowl"))
+    assert set(found) == {"gripper", "cube"}
+    assert found["cube"].box == (10, 10, 19, 25)
+    assert found["gripper"].box == (40, 5, 60, 15)
+
+
+def _state(**centres: tuple[float, float, float]) -> rules.SceneState:
+    from services.common.schemas import Box
+
+    boxes = {k: Box(x1=0, y1=0, x2=1, y2=1, label=k) for k in centres}
+    return rules.SceneState(boxes=boxes, centres={k: np.array(v) for k, v in centres.items()})
+
+
+def test_next_sub_goal_advances_when_the_object_is_held() -> None:
+    plan = [
+        SubTask(verb="pick", target="cube"),
+        SubTask(verb="place", target="cube", destination="bowl"),
+    ]
+    p = rules.RuleParams()
+    far = _state(gripper=(0.5, 0, 0.3), cube=(0.6, 0.1, 0.02), bowl=(0.4, -0.1, 0.03))
+    assert rules.current_subtask(plan, 0, far, p) == 0
+    held = _state(gripper=(0.5, 0, 0.3), cube=(0.5, 0.0, 0.27), bowl=(0.4, -0.1, 0.03))
+    assert rules.current_subtask(plan, 0, held, p) == 1
+    far.hints["grasped"] = True  # the caller's hint wins over the geometry
+    assert rules.current_subtask(plan, 0, far, p) == 1
+    assert rules.sub_goal_of(plan[1]) == "bowl"
+
+
+def test_switch_weights() -> None:
+    button = [SubTask(verb="push", target="red_button")]
+    pick_place = [
+        SubTask(verb="pick", target="cube"),
+        SubTask(verb="place", target="cube", destination="bowl"),
+    ]
+    push_off = [
+        SubTask(verb="push", target="flat_block", destination="off_table", avoid=["upright_block"])
+    ]
+    assert rules.switch_weight(button, 0, has_goal=True)[0] == 1.0
+    assert rules.switch_weight(button, 0, has_goal=False)[0] == 0.0
+    assert rules.switch_weight(pick_place, 0, has_goal=True)[0] == 0.0
+    assert rules.switch_weight(pick_place, 1, has_goal=True)[0] == 0.5
+    assert rules.switch_weight(push_off, 0, has_goal=True)[0] == 0.5
+
+
+def test_direction_points_from_the_end_effector_to_the_sub_goal_in_3d() -> None:
+    p = rules.RuleParams()
+    s = _state(gripper=(0.5, 0.0, 0.30), red_button=(0.6, -0.1, 0.30))
+    d = rules.direction(SubTask(verb="push", target="red_button"), "red_button", s, p, None)
+    assert (d.dx, d.dy, d.dz) == (1, -1, 0)
+    s = _state(gripper=(0.6, -0.1, 0.10), cube=(0.6, -0.1, 0.02))
+    d = rules.direction(SubTask(verb="pick", target="cube"), "cube", s, p, None)
+    assert (d.dx, d.dy, d.dz, d.g) == (0, 0, -1, 0)
+
+
+async def test_localize_and_direction_on_a_sim_scene_with_depth() -> None:
+    env = make_env("put_in_bowl", seed=3, image_size=(128, 128))
+    try:
+        obs = env.observe()
+        positions = env.object_positions()
+    finally:
+        env.close()
+    extra = {
+        "depth": obs.depth,
+        "intrinsics": obs.intrinsics,
+        "world_T_cam": obs.world_T_cam,
+        "task": "put_in_bowl",
+    }
+    async with gateway() as (_, client):
+        r = await client.post("/v1/localize", json=request(obs.rgb, **extra))
+        assert r.status_code == 200, r.text
+        loc = LocalizeResponse.model_validate(r.json())
+        assert loc.result.sub_goal_name == "cube" and loc.result.subtask_index == 0
+        assert loc.result.end_effector is not None and loc.result.missing == []
+        r = await client.post(
+            "/v1/localize", json=request(obs.rgb, achieved=[{"grasped": True}], **extra)
+        )
+        assert (
+            r.json()["result"]["sub_goal_name"] == "bowl"
+            and r.json()["result"]["subtask_index"] == 1
+        )
+        r = await client.post("/v1/direction", json=request(obs.rgb, **extra))
+        d = r.json()["result"]
+    offset = np.array(positions["cube"]) - np.array(obs.ee_pose.position_m)
+    for axis, key in ((0, "dx"), (1, "dy")):
+        if abs(offset[axis]) > 0.03:
+            assert d[key] == int(np.sign(offset[axis])), (key, offset, d)
+
+
+async def test_interference_lists_the_other_objects() -> None:
+    env = make_env("push_off_table", seed=1, image_size=(96, 96))
+    try:
+        rgb, _ = env.render()
+    finally:
+        env.close()
+    async with gateway() as (_, client):
+        r = await client.post(
+            "/v1/localize", json=request(encode_png(rgb), "push the flat block off the table")
+        )
+    res = r.json()["result"]
+    assert res["sub_goal_name"] == "flat_block"
+    assert [b["label"] for b in res["interference"]] == ["upright_block"]
+
+
+async def test_oracle_backend_uses_the_given_boxes(image_b64: str) -> None:
+    boxes = {
+        "gripper": {"x1": 1, "y1": 2, "x2": 3, "y2": 4},
+        "cube": {"x1": 10, "y1": 10, "x2": 20, "y2": 20},
+        "bowl": {"x1": 30, "y1": 30, "x2": 50, "y2": 50},
+    }
+    async with gateway() as (_, client):
+        r = await client.post(
+            "/v1/localize", json=request(image_b64, backend="oracle", oracle_boxes=boxes)
+        )
+        assert r.status_code == 200 and r.json()["backend"] == "oracle"
+        assert r.json()["result"]["sub_goal"]["x2"] == 20
+        r = await client.post("/v1/localize", json=request(image_b64, backend="oracle"))
+        assert r.status_code == 422 and "oracle_boxes" in r.json()["detail"]
+
+
+async def test_every_endpoint_answers_with_the_metadata(image_b64: str) -> None:
+    depth = encode_npy_b64(np.ones((128, 128), np.float32))
+    async with gateway() as (_, client):
+        for endpoint, extra in [
+            ("direction", {}),
+            ("localize", {"depth": depth}),
+            ("switch", {"goal_image": image_b64}),
+            ("decompose", {}),
+            ("detect", {"prompt": "orange cube . blue bowl . gripper"}),
+        ]:
+            r = await client.post(f"/v1/{endpoint}", json=request(image_b64, **extra))
+            assert r.status_code == 200, (endpoint, r.text)
+            body = r.json()
+            assert body["backend"] == "local" and body["cache"] == "miss"
+            assert {"raw", "model", "prompt_id", "prompt_version", "latency_ms"} <= set(body)
+        r = await client.post(
+            "/v1/detect", json=request(image_b64, prompt="orange cube . blue bowl")
+        )
+        assert [b["label"] for b in r.json()["result"]["boxes"]] == ["orange cube", "blue bowl"]
+        assert r.json()["cache"] == "miss"  # another prompt, another key
+        again = request(image_b64, prompt="orange cube . blue bowl . gripper")
+        r = await client.post("/v1/detect", json=again)
+        assert r.json()["cache"] == "hit"
