@@ -13,6 +13,7 @@ from services.sim.tasks.wipe_spill import (
     Spill,
     add_towel,
     arrange_wiped,
+    clear_of_sweep,
     wipe_legs,
 )
 from services.sim.world import sphere
@@ -36,7 +37,12 @@ class LongHorizon(Task):
 
     def build(self) -> None:
         spill = sample_xy(self.rng, (0.5, 0.62), (-0.1, 0.1))
-        plate = sample_xy(self.rng, (0.4, 0.7), (-0.28, 0.28), [(spill, 0.22)])
+        for _ in range(1000):
+            plate = sample_xy(self.rng, (0.4, 0.7), (-0.28, 0.28), [(spill, 0.22)])
+            if clear_of_sweep(plate, spill):
+                break
+        else:
+            raise RuntimeError("could not place the plate")
         peach = sample_xy(self.rng, (0.4, 0.7), (-0.28, 0.28), [(spill, 0.17), (plate, 0.18)])
         towel = sample_xy(
             self.rng, (0.4, 0.7), (-0.28, 0.28), [(spill, 0.2), (plate, 0.17), (peach, 0.13)]

@@ -22,8 +22,9 @@ TOWEL_HALF_M = (0.05, 0.025, 0.01)  # long axis along x; the fingers close acros
 TILE_HALF_M = 0.015
 SPILL_TILES = (3, 4)  # rows along x, columns along y: a 9 cm × 12 cm spill
 WIPED_FRACTION = 0.9
-TOWEL_LOW_M = 0.016  # towel centre below this = its underside on the table
+TOWEL_LOW_M = 0.018  # towel centre below this = its underside (nearly) on the table
 GRASP_Z_M = 0.012
+SWEEP_Z_M = 0.009  # press the towel onto the table while sweeping
 CARRY_Z_M = 0.16
 HIDDEN_Z_M = -0.3  # wiped tiles go under the table top, out of the camera's view
 BOTTLE_RADIUS_M, BOTTLE_H_M = 0.025, 0.12
@@ -74,6 +75,11 @@ class Spill:
         self.wiped = np.array([self.world.position(n)[2] < 0 for n in self.names])
 
 
+def clear_of_sweep(p: np.ndarray, spill: np.ndarray) -> bool:
+    """Outside the corridor along y through the spill that the towel and the hand (±0.1 m) use."""
+    return bool(abs(p[0] - spill[0]) > 0.15 or abs(p[1] - spill[1]) > 0.3)
+
+
 def add_towel(world: World, xy: np.ndarray) -> None:
     world.create(
         "towel",
@@ -94,9 +100,9 @@ def wipe_legs(task: Task, spill: Spill) -> list[Waypoint]:
     return [
         *legs,
         Waypoint(const([sx, sy - reach, CARRY_Z_M]), 1.0, tol_m=0.01),
-        Waypoint(const([sx, sy - reach, GRASP_Z_M]), 1.0, tol_m=0.006, speed_m=0.03),
-        Waypoint(const([sx, sy + reach, GRASP_Z_M]), 1.0, tol_m=0.006, speed_m=0.02),
-        Waypoint(const([sx, sy - reach, GRASP_Z_M]), 1.0, tol_m=0.006, speed_m=0.02),
+        Waypoint(const([sx, sy - reach, SWEEP_Z_M]), 1.0, tol_m=0.006, speed_m=0.03),
+        Waypoint(const([sx, sy + reach, SWEEP_Z_M]), 1.0, tol_m=0.006, speed_m=0.02),
+        Waypoint(const([sx, sy - reach, SWEEP_Z_M]), 1.0, tol_m=0.006, speed_m=0.02),
     ]
 
 
@@ -115,11 +121,7 @@ class WipeSpill(Task):
     def build(self) -> None:
         spill = sample_xy(self.rng, (0.45, 0.62), (-0.12, 0.12))
         towel = sample_xy(self.rng, (0.4, 0.68), (-0.28, 0.28), [(spill, 0.2)])
-        # the bottle stays clear of the sweep corridor along y through the spill
-        for _ in range(1000):
-            bottle = sample_xy(self.rng, (0.38, 0.7), (-0.28, 0.28), [(towel, 0.14), (spill, 0.14)])
-            if abs(bottle[0] - spill[0]) > 0.12 or abs(bottle[1] - spill[1]) > 0.2:
-                break
+        bottle = self._place_bottle(spill, towel)
         self.spill = Spill(self.world, spill)
         add_towel(self.world, towel)
         self.world.create(
@@ -131,6 +133,13 @@ class WipeSpill(Task):
             friction=0.6,
         )
         self.instruction = self.pick_instruction()
+
+    def _place_bottle(self, spill: np.ndarray, towel: np.ndarray) -> np.ndarray:
+        for _ in range(1000):
+            p = sample_xy(self.rng, (0.38, 0.7), (-0.28, 0.28), [(towel, 0.14), (spill, 0.14)])
+            if clear_of_sweep(p, spill):
+                return p
+        raise RuntimeError("could not place the bottle")
 
     def update(self) -> None:
         if not self.start:
