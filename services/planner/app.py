@@ -8,6 +8,7 @@ import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
+import torch
 from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse
 
@@ -44,6 +45,8 @@ def _predictor_client(url: str, settings: PlannerSettings) -> object | None:
 
 def create_app(settings: PlannerSettings | None = None, clients: Clients | None = None) -> FastAPI:
     settings = settings or PlannerSettings()
+    # small tensors: OpenMP threads only spin against the predictor and sim on a shared CPU
+    torch.set_num_threads(settings.torch_threads)
     _load_plugins()
 
     @asynccontextmanager

@@ -30,8 +30,10 @@ fails half-way can be retried: a planner must therefore *not* keep episode state
 What a planner returns (:class:`StepDecision`): ``actions``, one or more 7-D actions to execute
 now, in order (VLMPC returns one; a trajectory planner may return a prefix of several);
 ``trace``, a JSON-able dict stored per step (μ, chosen index, costs, VLM answers, timings in ms);
-``overlays``, boxes drawn on this step's GIF frame; ``done``, set when the planner itself knows
-the task is over (e.g. the last sub-task reached) — the sim's success check ends it otherwise.
+``overlays``, boxes drawn on this step's GIF frame, in the order [end effector, sub-goal,
+interference...] (drawn green, yellow, red as in the paper's Fig. 4); ``done``, set when the
+planner itself knows the task is over (e.g. the last sub-task reached) — the sim's success check
+ends it otherwise.
 """
 
 from __future__ import annotations

@@ -27,6 +27,10 @@ class PlannerSettings(ServiceSettings):
     gateway_timeout_s: float = Field(default=30.0, gt=0)
     sim_timeout_s: float = Field(default=30.0, gt=0)
 
+    torch_threads: int = Field(
+        default=1, ge=1, le=64, description="intra-op threads: the planner's tensors are small"
+    )
+
     # conditional action sampling (Eqs. 1-3)
     num_samples: int = Field(default=64, ge=1, le=4096, description="N candidate sequences")
     horizon: int = Field(default=5, ge=1, le=50, description="T actions per sequence")

@@ -78,6 +78,21 @@ def _closeness(pixels: torch.Tensor, rgb: torch.Tensor) -> torch.Tensor:
     return m.sub_(COLOUR_FLOOR).div_(1 - COLOUR_FLOOR).clamp_(min=0.0)
 
 
+_BITS = 5  # colour look-up table: 32 levels per channel, bins of 8 (≪ COLOUR_SIGMA)
+_q = torch.arange(1 << (3 * _BITS))
+_BIN_CENTRES = torch.stack([(_q >> (2 * _BITS)) & 31, (_q >> _BITS) & 31, _q & 31], dim=-1).to(
+    torch.float32
+) * (1 << (8 - _BITS)) + (1 << (7 - _BITS))
+
+
+def _backproject(pixels: torch.Tensor, rgb: torch.Tensor) -> torch.Tensor:
+    """uint8 [..., 3] → [..., K] colour weights through a per-call look-up table (5× faster)."""
+    lut = _closeness(_BIN_CENTRES, rgb)  # [32768, K]
+    q = (pixels >> (8 - _BITS)).to(torch.int32)
+    idx = (q[..., 0] << (2 * _BITS)) | (q[..., 1] << _BITS) | q[..., 2]
+    return lut.index_select(0, idx.reshape(-1)).view(*pixels.shape[:-1], rgb.shape[0])
+
+
 def track_colour(
     first: torch.Tensor,
     frames: torch.Tensor,
@@ -102,7 +117,7 @@ def track_colour(
     uv = torch.stack([uu.reshape(-1), vv.reshape(-1)], dim=1)  # [HW, 2]
     # centroid of the colour inside each box on O_t (the reference the shifts are measured from)
     inbox = (uv[:, None, :] >= b[None, :, :2] - 1) & (uv[:, None, :] <= b[None, :, 2:] + 1)
-    m0 = _closeness(first.reshape(-1, 3), rgb) * inbox.all(dim=-1)  # [HW, K]
+    m0 = _backproject(first.reshape(-1, 3), rgb) * inbox.all(dim=-1)  # [HW, K]
     mass0 = m0.sum(dim=0)  # [K]
     c0 = (m0.T @ uv) / mass0.clamp(min=1e-6)[:, None]  # [K, 2]
     # search discs [T, HW, K]: motion bound + the object's own half extent
@@ -110,9 +125,9 @@ def track_colour(
     radius = cfg.window_px + cfg.max_px_per_step * torch.arange(1, t + 1, dtype=torch.float32)
     dist = torch.cdist(uv, c0)  # [HW, K]
     disc = dist[None] <= (radius[:, None] + half[None, :])[:, None, :]
-    m = _closeness(frames.reshape(n, t, hs * ws, 3), rgb).mul_(disc)  # [N, T, HW, K]
+    m = _backproject(frames.reshape(n, t, hs * ws, 3), rgb).mul_(disc)  # [N, T, HW, K]
     mass = m.sum(dim=2)  # [N, T, K]
-    c = torch.einsum("nthk,hd->ntkd", m, uv) / mass.clamp(min=1e-6)[..., None]
+    c = (m.transpose(2, 3) @ uv) / mass.clamp(min=1e-6)[..., None]  # [N, T, K, 2]
     ok = (mass >= MIN_MASS_FRACTION * mass0) & (mass0 > 1e-3)
     d = torch.where(ok[..., None], c - c0, torch.zeros(()))  # [N, T, K, 2]
     shift = torch.cat([d, d], dim=-1).permute(2, 0, 1, 3)  # [K, N, T, 4]

@@ -1,0 +1,181 @@
+"""Latency of one VLMPC step, broken down; prints figures (no assertions).
+
+Two modes:
+
+* ``compute`` (default): the planner's own work on one step — sampling (Eqs. 1-3), tracking
+  (Eq. 11), pixel cost (Eq. 8), VLM cost (Eq. 12), switcher + selection (Eq. 15) — on frames
+  rendered by the real sim (oracle rollout in-process), N = 64, T = 5 by default. This is the
+  planner-side overhead the issue targets at ≤ 50 ms (predictor and VLM excluded).
+* ``stack``: the four services as processes (``services.launcher.Stack``, ports 18040-18043),
+  a ``vlmpc`` episode of a few ``/step`` calls, and the per-step breakdown from the trace:
+  gateway, predictor, tracking, costs, sim (observe + act), planner overhead.
+
+    python -m bench.planner_bench                 # compute
+    python -m bench.planner_bench --mode stack --steps 5
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import statistics
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from services.planner import conditional_sampling as cs
+from services.planner.pixel_cost import pixel_cost
+from services.planner.settings import PlannerSettings
+from services.planner.switcher import switch_costs
+from services.planner.tracker import TrackerConfig, centres, track_boxes
+from services.planner.vlm_cost import vlm_cost
+from services.planner.vlmpc import resize_rgb
+
+
+def _median_ms(fn: Callable[[], Any], repeat: int) -> float:
+    fn()  # warm-up
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append((time.perf_counter() - t0) * 1000.0)
+    return statistics.median(times)
+
+
+def compute_mode(n: int, t: int, repeat: int, task: str) -> None:
+    from services.sim.env import make_env
+
+    s = PlannerSettings(num_samples=n, horizon=t)
+    torch.set_num_threads(s.torch_threads)  # as the service does
+    env = make_env(task, seed=0)
+    rgb, _ = env.render()
+    o_t = resize_rgb(rgb, s.image_size)
+    gen = torch.Generator().manual_seed(0)
+    cfg = cs.SamplingConfig(
+        num_samples=n, horizon=t, sigma=(s.sigma_m,) * 3 + (s.sigma_r,) * 3,
+        max_step_m=s.max_step_m, max_rot_rad=s.max_rot_rad,
+    )  # fmt: skip
+    mu = cs.blend_mean(
+        cs.mu_vlm(torch.tensor([1, 0, -1, 0, 0, 0, 0]), s.w_m, s.w_r), None, 0.5, 0.5
+    )
+    seq = cs.sample_sequences(mu, cfg, gen)
+    t0 = time.perf_counter()
+    frames_np = env.rollout(seq.numpy(), size=(s.image_size, s.image_size))
+    rollout_ms = (time.perf_counter() - t0) * 1000.0
+    frames = torch.from_numpy(frames_np)
+    goal = torch.from_numpy(o_t.copy())
+    # boxes of the gripper, a goal and two interference objects from the sim's ground truth
+    boxes = _boxes(env.ground_truth_boxes(), s.image_size / rgb.shape[1])
+    colours: list[tuple[float, float, float] | None] = [(230.0, 40.0, 230.0)] + [None] * (
+        len(boxes) - 1
+    )
+    tcfg = TrackerConfig(method=s.tracker, stride=s.tracker_stride)
+    ot = torch.from_numpy(o_t)
+    tracked = track_boxes(ot, frames, boxes, colours, tcfg)
+    c = centres(tracked)
+    c_pix = pixel_cost(frames, goal)
+    c_vlm = vlm_cost(c[0], c[1], c[2:].permute(1, 2, 0, 3), 1.0, 12.0)
+    parts = {
+        "sampling": lambda: cs.sample_sequences(mu, cfg, gen),
+        f"tracking ({len(boxes)} boxes, {s.tracker}, stride {s.tracker_stride})": lambda: (
+            track_boxes(ot, frames, boxes, colours, tcfg)
+        ),
+        "tracking (colour, stride 1)": lambda: track_boxes(
+            ot, frames, boxes, colours, TrackerConfig(stride=1)
+        ),
+        "tracking (ncc)": lambda: track_boxes(
+            ot, frames, boxes, colours, TrackerConfig(method="ncc")
+        ),
+        "pixel cost": lambda: pixel_cost(frames, goal),
+        "vlm cost": lambda: vlm_cost(c[0], c[1], c[2:].permute(1, 2, 0, 3), 1.0, 12.0),
+        "switch + argmin + mu_sub": lambda: cs.mu_sub_from_best(
+            seq[int(torch.argmin(switch_costs(c_pix, c_vlm, 0.5)[0]))]
+        ),
+        "resize O_t and G": lambda: (resize_rgb(rgb, 64), resize_rgb(rgb, 64)),
+    }
+    print(f"compute mode: N={n} T={t}, {s.image_size}² frames, torch threads "
+          f"{torch.get_num_threads()}, median of {repeat}")  # fmt: skip
+    total = 0.0
+    for name, fn in parts.items():
+        ms = _median_ms(fn, repeat)
+        if not name.startswith("tracking (") or name.startswith(f"tracking ({len(boxes)}"):
+            total += ms
+        print(f"  {name:<44} {ms:8.2f} ms")
+    print(f"  {'planner-side overhead (default tracker)':<44} {total:8.2f} ms  (target <= 50 ms)")
+    print(f"  {'oracle rollout in-process (for reference)':<44} {rollout_ms:8.1f} ms")
+    env.close()
+
+
+def _boxes(gt: dict[str, Any], scale: float) -> torch.Tensor:
+    out = []
+    for key in ["gripper", *sorted(k for k in gt if k != "gripper")]:
+        b = gt.get(key)
+        if b is not None:
+            out.append([(v + 0.5) * scale - 0.5 for v in b.as_xyxy()])
+    return torch.tensor(out[:4])
+
+
+async def stack_mode(steps: int, task: str, n: int, t: int) -> None:
+    from services.common.planner_api import EpisodeCreate, PlannerClient
+    from services.launcher import Stack
+
+    ports = {"planner": 18040, "vlm_gateway": 18041, "predictor": 18042, "sim": 18043}
+    log_dir = Path("runs/bench/logs")
+    with Stack(ports=ports, env={"PLANNER_RUNS_DIR": "runs/bench"}, log_dir=log_dir) as stack:
+        async with PlannerClient(stack.urls()["planner"]) as pc:
+            ep = await pc.create_episode(
+                EpisodeCreate(
+                    task=task,
+                    method="vlmpc",
+                    seed=0,
+                    max_steps=steps,
+                    params={"num_samples": n, "horizon": t},
+                )
+            )
+            rows = []
+            for _ in range(steps):
+                r = await pc.step(ep.id)
+                p = r.timings.planner
+                rows.append({
+                    "gateway": p.get("gateway_ms", 0.0),
+                    "predictor": p.get("predictor_ms", 0.0),
+                    "tracking": p.get("tracking_ms", 0.0),
+                    "costs": p.get("pixel_cost_ms", 0.0) + p.get("vlm_cost_ms", 0.0),
+                    "sim (observe + act)": r.timings.observe_ms + r.timings.act_ms,
+                    "planner overhead": p["total_ms"] - p.get("gateway_ms", 0.0)
+                    - p.get("predictor_ms", 0.0),
+                    "step total": r.timings.total_ms,
+                })  # fmt: skip
+                if r.done:
+                    break
+    print(f"stack mode: {task}, N={n} T={t}, {len(rows)} steps (median ms per step)")
+    for key in rows[0]:
+        vals = [row[key] for row in rows]
+        print(
+            f"  {key:<24} {statistics.median(vals):9.1f}"
+            f"   (min {min(vals):.1f}, max {max(vals):.1f})"
+        )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--mode", choices=["compute", "stack"], default="compute")
+    ap.add_argument("-n", type=int, default=64, help="N candidate sequences")
+    ap.add_argument("-t", type=int, default=5, help="T horizon")
+    ap.add_argument("--repeat", type=int, default=20)
+    ap.add_argument("--steps", type=int, default=5)
+    ap.add_argument("--task", default="push_button")
+    args = ap.parse_args()
+    if args.mode == "compute":
+        compute_mode(args.n, args.t, args.repeat, args.task)
+    else:
+        asyncio.run(stack_mode(args.steps, args.task, args.n, args.t))
+
+
+if __name__ == "__main__":
+    np.set_printoptions(precision=3)
+    main()
