@@ -14,7 +14,7 @@ from services.sim.tasks.base import DOWN_ROT, Task, Waypoint, colour, register, 
 from services.sim.world import box
 
 BOARD_CENTER_M = (0.55, 0.0)
-BOARD_HALF_M = (0.17, 0.17, 0.002)
+BOARD_HALF_M = (0.17, 0.17, 0.0008)
 AREA_OFFSET_M = 0.11
 AREA_RADIUS_M = 0.06  # success: block centre within this of the area point
 BLOCK_HALF_M = 0.02
@@ -46,18 +46,13 @@ class MoveToArea(Task):
         cx, cy = BOARD_CENTER_M
         lim = BOARD_HALF_M[0] - 0.04
         block = sample_xy(self.rng, (cx - lim, cx + lim), (cy - lim, cy + lim), [(goal, 0.12)])
-        self.world.create(
-            "board",
-            [box(BOARD_HALF_M)],
-            colour("board"),
-            (cx, cy, BOARD_HALF_M[2]),
-            friction=0.4,
-        )
+        # a painted mat (no collision): no edge for the block to catch on
+        self.world.add_visual("board", BOARD_HALF_M, colour("board"), (cx, cy, BOARD_HALF_M[2]))
         self.world.create(
             "block",
             [box((BLOCK_HALF_M,) * 3)],
             colour("block"),
-            (*block, 2 * BOARD_HALF_M[2] + BLOCK_HALF_M),
+            (*block, BLOCK_HALF_M),
             mass_kg=0.1,
             friction=0.4,
         )
@@ -75,7 +70,7 @@ class MoveToArea(Task):
 
     def arrange_goal(self) -> None:
         g = self.goal_xy()
-        self.world.set_pose("block", (*g, 2 * BOARD_HALF_M[2] + BLOCK_HALF_M))
+        self.world.set_pose("block", (*g, BLOCK_HALF_M))
         self.robot.teleport(np.array([g[0] + 0.08, g[1], 0.09]), DOWN_ROT, grip_closed=True)
 
     def expert_plan(self) -> list[Waypoint]:
