@@ -17,7 +17,8 @@ from services.planner.traj.value_map import Scene, VoxelGrid, trajectory_costs, 
 @dataclass
 class PlanResult:
     trajectories: TrajectorySet
-    costs: torch.Tensor  # (J,) C_j
+    costs: torch.Tensor  # (J,) C_j (+ the path-length term when configured)
+    value_costs: torch.Tensor  # (J,) C_j = Σ_i V(P_i^j) alone
     best: int  # argmin_j C_j
     value: torch.Tensor  # (n, n, n) V
     grid: VoxelGrid
@@ -69,10 +70,11 @@ def plan_trajectory(
         include_straight=cfg.include_straight,
     )
     t2 = time.perf_counter()
-    costs = trajectory_costs(v, grid, ts.points, cfg.forbidden_value)  # C_j
+    value_costs = trajectory_costs(v, grid, ts.points, cfg.forbidden_value)  # C_j
+    costs = value_costs
     if cfg.length_weight > 0:
         path_m = (ts.points[:, 1:] - ts.points[:, :-1]).norm(dim=-1).sum(dim=-1)
-        costs = costs + cfg.length_weight * cfg.n_points * path_m.to(costs.dtype)
+        costs = value_costs + cfg.length_weight * cfg.n_points * path_m.to(value_costs.dtype)
     best = int(torch.argmin(costs))  # T* = argmin_j C_j
     t3 = time.perf_counter()
     timings = {
@@ -80,7 +82,7 @@ def plan_trajectory(
         "sampling_ms": 1e3 * (t2 - t1),
         "cost_ms": 1e3 * (t3 - t2),
     }
-    return PlanResult(ts, costs, best, v, grid, sigma, timings)
+    return PlanResult(ts, costs, value_costs, best, v, grid, sigma, timings)
 
 
 def prefix_actions(points: np.ndarray, step_m: float, n_actions: int, grip: float) -> np.ndarray:

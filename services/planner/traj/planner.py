@@ -200,7 +200,8 @@ class TrajVLMPC:
             sigma_r_m=round(plan.sigma_r_m, 4),
             kernel_centers=_r(plan.trajectories.centers),
             chosen_index=plan.best,
-            costs=_r(plan.costs, 3),
+            costs={"value": _r(plan.value_costs, 3), "total": _r(plan.costs, 3)},
+            sequence=_r(actions, 5),
             candidates=_r(plan.trajectories.points[:, sub_pts], 3),
             chosen=_r(plan.best_points[sub_pts], 4),
         )
@@ -221,7 +222,6 @@ class TrajVLMPC:
     ) -> StepDecision:
         timings["total_ms"] = (time.perf_counter() - t_start) * 1000.0
         trace["timings_ms"] = {k: round(v, 2) for k, v in timings.items()}
-        trace["actions"] = _r(actions, 5)
         return StepDecision(
             actions=[[round(float(x), 6) for x in a] for a in actions],
             trace=trace,
