@@ -59,7 +59,9 @@ def main(argv: list[str] | None = None) -> int:
             s,
             s,
             env.world._view,
-            env.world.client.computeProjectionMatrixFOV(42, 1, 0.05, 4),
+            env.world.client.computeProjectionMatrixFOV(
+                env.world.camera_config.fov_y_deg, 1, 0.05, 4
+            ),
             shadow=0,
             renderer=pb.ER_TINY_RENDERER,
             flags=pb.ER_NO_SEGMENTATION_MASK,

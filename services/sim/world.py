@@ -43,9 +43,9 @@ def sphere(radius: float) -> dict[str, Any]:
 class CameraConfig:
     """A fixed external camera: eye and target in the world frame, vertical fov, clip planes."""
 
-    eye: tuple[float, float, float] = (0.95, 0.0, 0.95)
-    target: tuple[float, float, float] = (0.48, 0.0, 0.02)
-    fov_y_deg: float = 42.0
+    eye: tuple[float, float, float] = (0.95, 0.0, 0.85)
+    target: tuple[float, float, float] = (0.5, 0.0, 0.03)
+    fov_y_deg: float = 38.0
     near_m: float = 0.05
     far_m: float = 4.0
 
