@@ -111,6 +111,9 @@ class Gateway:
         """The JSON body of the endpoint's response."""
         t0 = time.perf_counter()
         spec = self.spec(endpoint, req.backend)
+        if req.task is not None and req.task not in self.vocab.tasks:
+            known = ", ".join(sorted(self.vocab.tasks))
+            raise ProblemError(422, f"unknown task {req.task!r}; known: {known}")
         p = prepare(endpoint, req, self.settings)
         key = cache_key(
             self.settings.cache_namespace, key_parts(p, spec.text, self.fingerprint(spec))
