@@ -12,6 +12,11 @@ Two modes:
 
     python -m bench.planner_bench                 # compute
     python -m bench.planner_bench --mode stack --steps 5
+    python -m bench.planner_bench --mode success --seeds 10 --tasks push_button,put_in_bowl \
+        --methods vlmpc,vlmpc-rs,vlmpc-pd,vlmpc-vs,vlmpc-oracle
+
+``success`` runs whole episodes (ports 18050-18053) and prints success rates per method and task;
+results are appended to ``runs/bench/success.jsonl`` as they come, so a cut-short run still counts.
 """
 
 from __future__ import annotations
@@ -161,9 +166,69 @@ async def stack_mode(steps: int, task: str, n: int, t: int) -> None:
         )
 
 
+async def success_mode(
+    methods: list[str], tasks: list[str], seeds: int, n: int, t: int, max_steps: int | None
+) -> None:
+    import json
+
+    from services.common.planner_api import EpisodeCreate, PlannerClient
+    from services.launcher import Stack
+
+    ports = {"planner": 18050, "vlm_gateway": 18051, "predictor": 18052, "sim": 18053}
+    out = Path("runs/bench")
+    out.mkdir(parents=True, exist_ok=True)
+    results: list[dict[str, Any]] = []
+    env = {"PLANNER_RUNS_DIR": str(out / "success_runs")}
+    with Stack(ports=ports, env=env, log_dir=out / "logs") as stack:
+        async with PlannerClient(stack.urls()["planner"]) as pc:
+            for task in tasks:
+                for method in methods:
+                    for seed in range(seeds):
+                        t0 = time.perf_counter()
+                        ep = await pc.create_episode(
+                            EpisodeCreate(
+                                task=task,
+                                method=method,
+                                seed=seed,
+                                max_steps=max_steps,
+                                params={"num_samples": n, "horizon": t},
+                            )
+                        )
+                        while not (r := await pc.step(ep.id)).done:
+                            pass
+                        st = await pc.status(ep.id)
+                        await pc.delete(ep.id)
+                        row = {"task": task, "method": method, "seed": seed,
+                               "success": st.success, "steps": st.steps,
+                               "interference_moved": st.interference_moved,
+                               "episode_s": round(time.perf_counter() - t0, 1),
+                               "last_step_ms": round(r.timings.total_ms, 1)}  # fmt: skip
+                        results.append(row)
+                        with (out / "success.jsonl").open("a") as f:
+                            f.write(json.dumps({**row, "N": n, "T": t}) + "\n")
+                        print(json.dumps(row), flush=True)
+    print(f"\nsuccess rates (N={n}, T={t}; episodes up to each task's step limit or {max_steps})")
+    print(f"{'task':<14} {'method':<14} {'seeds':>5} {'success':>8} {'steps':>6} {'s/ep':>6}")
+    for task in tasks:
+        for method in methods:
+            rows = [r for r in results if r["task"] == task and r["method"] == method]
+            if rows:
+                rate = sum(r["success"] for r in rows) / len(rows)
+                steps = statistics.mean(r["steps"] for r in rows)
+                secs = statistics.mean(r["episode_s"] for r in rows)
+                print(
+                    f"{task:<14} {method:<14} {len(rows):>5} {rate:>8.0%}"
+                    f" {steps:>6.1f} {secs:>6.0f}"
+                )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--mode", choices=["compute", "stack"], default="compute")
+    ap.add_argument("--mode", choices=["compute", "stack", "success"], default="compute")
+    ap.add_argument("--methods", default="vlmpc,vlmpc-rs,vlmpc-pd,vlmpc-vs,vlmpc-oracle")
+    ap.add_argument("--tasks", default="push_button,put_in_bowl")
+    ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--max-steps", type=int, default=None, help="default: the planner's")
     ap.add_argument("-n", type=int, default=64, help="N candidate sequences")
     ap.add_argument("-t", type=int, default=5, help="T horizon")
     ap.add_argument("--repeat", type=int, default=20)
@@ -172,8 +237,11 @@ def main() -> None:
     args = ap.parse_args()
     if args.mode == "compute":
         compute_mode(args.n, args.t, args.repeat, args.task)
-    else:
+    elif args.mode == "stack":
         asyncio.run(stack_mode(args.steps, args.task, args.n, args.t))
+    else:
+        asyncio.run(success_mode(args.methods.split(","), args.tasks.split(","), args.seeds,
+                                 args.n, args.t, args.max_steps))  # fmt: skip
 
 
 if __name__ == "__main__":
