@@ -16,6 +16,7 @@ from services.planner.traj.skills import OFF_TABLE, SKILLS, Phase, SkillContext,
 
 HOLDING_MIN_WIDTH_M = 0.004  # closed fingers wider than this hold something
 STALL_M = 0.003  # end effector moved less than this over a re-plan: blocked (pressed, pushing)
+KEEP_ACROSS_ATTEMPTS = ("hang_m", "tool_half_m", "push_height_m")
 STALL_NEAR_M = 0.04  # ... and it counts as arrival only this close to the sub-goal
 
 
@@ -80,7 +81,7 @@ def _advance(p: dict[str, Any]) -> None:
 
 
 def _next_subtask(p: dict[str, Any], retry: bool) -> None:
-    keep = {k: v for k, v in p["memory"].items() if k in ("hang_m", "tool_half_m")}
+    keep = {k: v for k, v in p["memory"].items() if k in KEEP_ACROSS_ATTEMPTS}
     p["memory"] = keep  # locks, push lines and sweep plans belong to one attempt
     p["phase"] = p["held"] = p["plans"] = 0
     p["last_ee"] = None

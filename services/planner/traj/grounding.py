@@ -17,8 +17,10 @@ from services.common.schemas import Box
 
 MIN_POINTS = 3
 """Fewer valid pixels than this and a box cannot be grounded."""
-ROBOT_RADIUS_M = 0.06  # hand and fingers around the end effector, seen from the camera
+ROBOT_RADIUS_M = 0.1  # the hand (about 20 cm wide) and the arm around the base–hand line
 ROBOT_ABOVE_M = 0.02  # points this far above the end-effector point belong to the hand
+FINGERTIP_BELOW_M = 0.015  # the fingertips reach this far below the end-effector point
+HAND_HIGH_M = 0.06  # above this the fingers cannot be told from objects on the table by height
 
 
 class GroundingError(ValueError):
@@ -62,12 +64,21 @@ def box_points(
     u0, v0 = max(0, int(np.floor(box.x1))), max(0, int(np.floor(box.y1)))
     u1, v1 = min(w - 1, int(np.ceil(box.x2))), min(h - 1, int(np.ceil(box.y2)))
     if u1 < u0 or v1 < v0:
-        return np.zeros((0, 3))
+        return np.zeros((0, 2)), np.zeros((0, 3))
     vv, uu = np.mgrid[v0 : v1 + 1, u0 : u1 + 1]
     d = depth[v0 : v1 + 1, u0 : u1 + 1].astype(np.float64)
     valid = np.isfinite(d) & (d > 1e-4) & (d < max_depth_m)
     uv = np.stack([uu[valid], vv[valid]], axis=-1).astype(np.float64)
-    return camera.unproject(uv, d[valid])
+    return uv, camera.unproject(uv, d[valid])
+
+
+def robot_points(pts: np.ndarray, ee: np.ndarray) -> np.ndarray:
+    """Mask of points (P, 3) that can be the robot: above the fingertips and near the line from
+    the base (the world origin) to the hand in x, y — the hand and the links that reach it."""
+    e = np.asarray(ee[:2], float)
+    t = np.clip(pts[:, :2] @ e / max(float(e @ e), 1e-9), 0.0, 1.0)
+    off = np.linalg.norm(pts[:, :2] - t[:, None] * e, axis=1)
+    return np.asarray((off < ROBOT_RADIUS_M) & (pts[:, 2] > ee[2] + ROBOT_ABOVE_M))
 
 
 def ground_box(
@@ -76,19 +87,26 @@ def ground_box(
     camera: Camera,
     table_z: float | None = None,
     robot_ee: np.ndarray | None = None,
+    robot_box: Box | None = None,
     trim: float = 2.0,
     above_table_m: float = 0.005,
     raised_fraction: float = 0.3,
 ) -> GroundedObject:
     """One box → a :class:`GroundedObject` (raises :class:`GroundingError` when it has no depth).
 
-    ``robot_ee``: points of the hand and fingers (within a column above the end effector) are
-    dropped, so the gripper hovering over an object does not pull its point up.
+    ``robot_ee``: points that can be the robot's hand or arm are dropped (:func:`robot_points`),
+    and, given the gripper's own box ``robot_box``, the fingers' pixels inside it, so a hand
+    hovering over or in front of an object does not pull its extent up.
     """
-    pts = box_points(box, depth, camera)
+    uv, pts = box_points(box, depth, camera)
     if robot_ee is not None:
-        near = np.linalg.norm(pts[:, :2] - robot_ee[:2], axis=1) < ROBOT_RADIUS_M
-        pts = pts[~(near & (pts[:, 2] > robot_ee[2] + ROBOT_ABOVE_M))]
+        drop = robot_points(pts, robot_ee)
+        high = table_z is None or robot_ee[2] > table_z + HAND_HIGH_M
+        if robot_box is not None and high:  # the fingers: in the gripper's box, above the tips
+            inside = (uv[:, 0] >= robot_box.x1) & (uv[:, 0] <= robot_box.x2)
+            inside &= (uv[:, 1] >= robot_box.y1) & (uv[:, 1] <= robot_box.y2)
+            drop |= inside & (pts[:, 2] > robot_ee[2] - FINGERTIP_BELOW_M)
+        pts = pts[~drop]
     if len(pts) < MIN_POINTS:
         raise GroundingError(f"box {box.label or '?'} has fewer than {MIN_POINTS} valid depths")
     flat_z = None
@@ -119,12 +137,13 @@ def ground_boxes(
     camera: Camera,
     table_z: float | None = None,
     robot_ee: np.ndarray | None = None,
+    robot_box: Box | None = None,
 ) -> list[GroundedObject]:
     """Ground every box that has depth; boxes without any are skipped (they cannot be avoided)."""
     out = []
     for b in boxes:
         try:
-            out.append(ground_box(b, depth, camera, table_z, robot_ee))
+            out.append(ground_box(b, depth, camera, table_z, robot_ee, robot_box))
         except GroundingError:
             continue
     return out

@@ -49,8 +49,9 @@ def scene_classes(task: str) -> tuple[str, ...]:
 
 
 def needed_names(task: str, subtasks: list[SubTask]) -> list[str]:
-    """Every object to localise: the task scene's classes and whatever the sub-tasks name."""
-    names = list(scene_classes(task))
+    """Every object to localise: the gripper (its box masks the fingers out of the others), the
+    task scene's classes and whatever the sub-tasks name."""
+    names = [GRIPPER, *scene_classes(task)]
     for s in subtasks:
         for n in [s.target, (s.destination or "").partition(":")[0], *s.avoid]:
             if n and n not in names and n != "off_table":
@@ -126,9 +127,12 @@ class TrajVLMPC:
             name = by_phrase.get(b.label.strip().lower(), b.label)
             boxes[name] = b  # the best-scored box per object wins
         objects: dict[str, GroundedObject] = {}
+        hand = boxes.get(GRIPPER)
         for name, b in boxes.items():
+            if name == GRIPPER:
+                continue
             try:
-                objects[name] = ground_box(b, ctx.depth, ctx.camera, self.cfg.table_z_m, ee)
+                objects[name] = ground_box(b, ctx.depth, ctx.camera, self.cfg.table_z_m, ee, hand)
             except GroundingError:
                 continue
         timings["grounding_ms"] = (time.perf_counter() - t0) * 1000.0

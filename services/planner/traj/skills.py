@@ -207,19 +207,22 @@ def push(sub: Any, c: SkillContext) -> list[Phase]:
     object leaves the line the attempt is aborted and re-planned from where the object is."""
     if not sub.destination:
         return press(sub, c)
-    o = c.obj(sub.target)
+    # still until the fingers touch it, and half hidden by the hand coming down behind it
+    o = c.locked(sub.target) if c.phase_index < 2 else c.obj(sub.target)
     if "push_line" not in c.memory:
         goal = push_goal(sub, c)
         d = goal - o.center[:2]
         u = d / max(float(np.linalg.norm(d)), 1e-9)
         contact = float(np.abs(o.half_extent[:2] @ u)) + FINGER_M
-        height = float(o.hi[2] - c.table_z)
-        c.memory["push_line"] = [goal.tolist(), u.tolist(), contact, height]
-    goal, u, contact, height = c.memory["push_line"]
+        c.memory["push_line"] = [goal.tolist(), u.tolist(), contact]
+    # the tallest sighting: a half-hidden object looks lower, never higher
+    height = max(float(o.hi[2] - c.table_z), float(c.memory.get("push_height_m", 0.0)))
+    c.memory["push_height_m"] = height
+    goal, u, contact = c.memory["push_line"]
     goal, u = np.asarray(goal), np.asarray(u)
     pre = o.center[:2] - u * (contact + 0.03)
     end = goal - u * contact
-    z = c.table_z + min(PUSH_Z_M, 0.6 * height)
+    z = c.table_z + float(np.clip(0.6 * height, 0.008, PUSH_Z_M))
     hover = z + c.hover_m * 0.7
     on_table = str(sub.destination) != OFF_TABLE
     dest = str(sub.destination).partition(":")[0]
