@@ -187,12 +187,20 @@ class SimClient:
         r = await self._call("POST", f"/envs/{env_id}/step", json=body)
         return StepResponse.model_validate(r.json())
 
-    async def observation(self, env_id: str) -> Observation:
-        r = await self._call("GET", f"/envs/{env_id}/observation")
+    async def observation(
+        self, env_id: str, width: int | None = None, height: int | None = None
+    ) -> Observation:
+        """The current observation, at the env's image size or at ``width`` × ``height``."""
+        params = {} if width is None or height is None else {"width": width, "height": height}
+        r = await self._call("GET", f"/envs/{env_id}/observation", params=params)
         return Observation.model_validate(r.json())
 
-    async def goal(self, env_id: str) -> TaskSpec:
-        return TaskSpec.model_validate((await self._call("GET", f"/envs/{env_id}/goal")).json())
+    async def goal(
+        self, env_id: str, width: int | None = None, height: int | None = None
+    ) -> TaskSpec:
+        params = {} if width is None or height is None else {"width": width, "height": height}
+        r = await self._call("GET", f"/envs/{env_id}/goal", params=params)
+        return TaskSpec.model_validate(r.json())
 
     async def snapshot(self, env_id: str) -> int:
         r = await self._call("POST", f"/envs/{env_id}/snapshot")

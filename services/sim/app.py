@@ -39,7 +39,7 @@ def create_app(settings: SimSettings | None = None) -> FastAPI:
         lifespan=lifespan,
         description=DESCRIPTION,
     )
-    app.state.store = EnvStore(settings.max_envs, make_env)
+    app.state.store = EnvStore(settings.max_envs, make_env, settings.env_idle_s)
     metrics = app.state.metrics
     app.state.steps_total = metrics.counter("sim_steps", "actions applied", ["task"])
     app.state.step_seconds = metrics.histogram(

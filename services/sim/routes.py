@@ -170,19 +170,35 @@ async def step_env(
     return out
 
 
+Side = Annotated[int | None, Query(ge=8, le=MAX_SIDE_PX)]
+
+
+def size_of(width: int | None, height: int | None) -> tuple[int, int] | None:
+    """An explicit image size, or None for the env's own (both or neither must be given)."""
+    if (width is None) != (height is None):
+        raise ProblemError(422, "give both width and height, or neither")
+    return None if width is None or height is None else (width, height)
+
+
 @router.get("/envs/{env_id}/observation")
-async def get_observation(env_id: str, store: StoreDep) -> Observation:
-    """The current camera observation and proprioception."""
-    out: Observation = await run(store, env_id, lambda env: env.observe())
+async def get_observation(
+    env_id: str, store: StoreDep, width: Side = None, height: Side = None
+) -> Observation:
+    """The current camera observation and proprioception (optionally at another image size)."""
+    size = size_of(width, height)
+    out: Observation = await run(store, env_id, lambda env: env.observe(size))
     return out
 
 
 @router.get("/envs/{env_id}/goal")
-async def get_goal(env_id: str, store: StoreDep) -> TaskSpec:
+async def get_goal(
+    env_id: str, store: StoreDep, width: Side = None, height: Side = None
+) -> TaskSpec:
     """The task spec: instruction and goal image (the scene rendered in a goal configuration)."""
+    size = size_of(width, height)
 
     def goal(env: SimEnv) -> TaskSpec:
-        png = codecs.encode_png(env.goal_image())
+        png = codecs.encode_png(env.goal_image(size))
         return TaskSpec(task=env.task_name, instruction=env.instruction, goal_image=png)
 
     out: TaskSpec = await run(store, env_id, goal)
@@ -236,6 +252,10 @@ async def rollout_env(
     if n * t == 0 or n * t > settings.max_rollout_frames:
         raise ProblemError(
             422, f"N × T = {n * t}; it must lie in [1, {settings.max_rollout_frames}]"
+        )
+    if n * t * width * height * 3 > settings.max_rollout_bytes:
+        raise ProblemError(
+            422, f"{n * t} frames of {width}×{height} exceed {settings.max_rollout_bytes} bytes"
         )
     frames: np.ndarray = await run(store, env_id, lambda env: env.rollout(actions, (width, height)))
     body = codecs.encode_tensors({"frames": frames})

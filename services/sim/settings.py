@@ -19,7 +19,13 @@ class SimSettings(ServiceSettings):
     port: int = 8003
     max_envs: int = Field(default=16, ge=1, le=1024, description="429 beyond this many envs")
     max_rollout_frames: int = Field(
-        default=20000, ge=1, description="largest N × T one rollout request may ask for"
+        default=4096, ge=1, description="largest N × T one rollout request may ask for"
+    )
+    max_rollout_bytes: int = Field(
+        default=256 * 1024 * 1024, ge=1024, description="largest frames tensor of one rollout"
+    )
+    env_idle_s: float = Field(
+        default=900.0, gt=0, description="at the cap, envs idle this long are evicted first"
     )
     camera_eye_m: tuple[float, float, float] = _CAM.eye
     camera_target_m: tuple[float, float, float] = _CAM.target

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import secrets
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
@@ -27,23 +28,40 @@ class TooManyEnvs(RuntimeError):
 class Entry:
     env: SimEnv
     lock: asyncio.Lock = field(default_factory=asyncio.Lock)
-    done: bool = False
     closed: bool = False
+    last_used_s: float = field(default_factory=time.monotonic)
 
 
 class EnvStore:
     """Each env is used by one request at a time (its lock); pybullet work runs off the loop."""
 
-    def __init__(self, max_envs: int, factory: Callable[..., SimEnv]) -> None:
+    def __init__(
+        self, max_envs: int, factory: Callable[..., SimEnv], idle_s: float = float("inf")
+    ) -> None:
         self.max_envs = max_envs
         self.factory = factory
+        self.idle_s = idle_s
         self.entries: dict[str, Entry] = {}
         self._reserved = 0  # creations in flight count against the cap
 
     def __len__(self) -> int:
         return len(self.entries)
 
+    async def evict_idle(self) -> list[str]:
+        """Delete envs nobody has used for ``idle_s`` (clients that went away without DELETE)."""
+        now = time.monotonic()
+        stale = [
+            k
+            for k, e in self.entries.items()
+            if now - e.last_used_s > self.idle_s and not e.lock.locked()
+        ]
+        for env_id in stale:
+            await self.delete(env_id)
+        return stale
+
     async def create(self, **kw: Any) -> tuple[str, Entry]:
+        if len(self.entries) + self._reserved >= self.max_envs:
+            await self.evict_idle()
         if len(self.entries) + self._reserved >= self.max_envs:
             raise TooManyEnvs(
                 f"this sim holds {len(self.entries)} of at most {self.max_envs} environments; "
@@ -75,7 +93,11 @@ class EnvStore:
         async with entry.lock:
             if entry.closed:  # deleted while this request waited for the lock
                 raise EnvNotFound(f"no environment {env_id!r} (deleted)")
-            return await anyio.to_thread.run_sync(lambda: fn(entry.env))
+            entry.last_used_s = time.monotonic()
+            try:
+                return await anyio.to_thread.run_sync(lambda: fn(entry.env))
+            finally:
+                entry.last_used_s = time.monotonic()
 
     async def delete(self, env_id: str) -> None:
         entry = self.get(env_id)

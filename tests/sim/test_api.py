@@ -209,3 +209,18 @@ def test_metrics_count_steps(client: TestClient, env_id: str) -> None:
     text = client.get("/metrics").text
     assert 'sim_steps_total{task="put_in_bowl"}' in text
     assert "sim_step_seconds_count" in text
+
+
+def test_observation_and_goal_at_another_size(client: TestClient, env_id: str) -> None:
+    r = client.get(f"/envs/{env_id}/observation", params={"width": 64, "height": 64})
+    obs = Observation.model_validate(r.json())
+    assert obs.rgb_array().shape == (64, 64, 3)
+    assert obs.intrinsics[0][2] == pytest.approx(31.5)
+    r = client.get(f"/envs/{env_id}/goal", params={"width": 32, "height": 32})
+    spec = TaskSpec.model_validate(r.json())
+    assert spec.goal_image is not None
+    assert codecs.decode_png(spec.goal_image).shape == (32, 32, 3)
+    own = client.get(f"/envs/{env_id}/observation").json()
+    assert Observation.model_validate(own).rgb_array().shape == (40, 48, 3)
+    problem(client.get(f"/envs/{env_id}/observation", params={"width": 64}), 422)
+    problem(client.get(f"/envs/{env_id}/goal", params={"width": 64, "height": 2000}), 422)
