@@ -40,7 +40,8 @@ def _predictor_client(url: str, settings: PlannerSettings) -> object | None:
     except ImportError:
         log.error("services.common.predictor_api is missing: model-based methods will 503")
         return None
-    return PredictorClient(url, timeout_s=settings.predictor_timeout_s)
+    client: object = PredictorClient(url, timeout_s=settings.predictor_timeout_s)
+    return client
 
 
 def create_app(settings: PlannerSettings | None = None, clients: Clients | None = None) -> FastAPI:

@@ -15,7 +15,8 @@ def pixel_cost(frames: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
     f = _unit(frames)
     g = _unit(goal)
     diff = (f - g[None, None]).flatten(start_dim=2)
-    return torch.linalg.vector_norm(diff, dim=2).sum(dim=1)
+    cost: torch.Tensor = torch.linalg.vector_norm(diff, dim=2).sum(dim=1)
+    return cost
 
 
 def _unit(x: torch.Tensor) -> torch.Tensor:

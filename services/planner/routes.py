@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
+import numpy as np
 from fastapi import APIRouter, Depends, Request, Response
 from pydantic import ValidationError
 
@@ -97,10 +98,10 @@ async def plan(req: PlanRequest, request: Request, clients: ClientsDep) -> PlanR
     prev = decode_png(req.previous_rgb, channels=3) if req.previous_rgb else rgb
     if prev.shape != rgb.shape:
         raise ProblemError(422, "previous_rgb must have the observation's size")
-    past = [a.as_array() for a in req.past_actions]
     history = History.initial(rgb)
     history.prev_rgb = prev
-    if past:
+    if req.past_actions:
+        past = np.stack([a.as_array() for a in req.past_actions])
         history = History(prev_rgb=prev, past_actions=history.advanced(prev, past).past_actions)
     ctx = EpisodeContext.from_observation(
         req.observation, req.task, clients, settings, seed=req.seed, history=history,

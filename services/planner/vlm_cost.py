@@ -26,4 +26,5 @@ def vlm_cost(
     if interference is not None and interference.shape[2] > 0:
         d = torch.linalg.vector_norm(ee[:, :, None] - interference, dim=-1)
         cost = cost - interference_weight * d.clamp(max=interference_radius_px).sum(dim=2)
-    return cost.sum(dim=1)  # Eq. 13: one cost per candidate
+    out: torch.Tensor = cost.sum(dim=1)  # Eq. 13: one cost per candidate
+    return out

@@ -101,7 +101,7 @@ class VLMPC:
         return cs.SamplingConfig(
             num_samples=s.num_samples,
             horizon=s.horizon,
-            sigma=(s.sigma_m,) * 3 + (s.sigma_r,) * 3,  # type: ignore[arg-type]
+            sigma=(s.sigma_m, s.sigma_m, s.sigma_m, s.sigma_r, s.sigma_r, s.sigma_r),
             max_step_m=s.max_step_m,
             max_rot_rad=s.max_rot_rad,
             noise=s.noise,
@@ -169,7 +169,7 @@ class VLMPC:
         return frames
 
     async def step(self, ctx: EpisodeContext) -> StepDecision:
-        s, timings = self.settings, {}
+        s, timings = self.settings, dict[str, float]()
         t_start = time.perf_counter()
         answers = await self._ask_vlm(ctx, timings)
         t0 = time.perf_counter()
