@@ -23,7 +23,9 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import signal
 import statistics
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -235,6 +237,8 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=5)
     ap.add_argument("--task", default="push_button")
     args = ap.parse_args()
+    # a terminated run still stops the services it started (Stack's __exit__ runs)
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     if args.mode == "compute":
         compute_mode(args.n, args.t, args.repeat, args.task)
     elif args.mode == "stack":
