@@ -184,9 +184,10 @@ def off_table_goal(o: GroundedObject, c: SkillContext, avoid: list[GroundedObjec
     for a in avoid:  # how close each push line passes to each interference object
         q = a.center[:2]
         u = (edges - p) / dist[:, None]
-        t = np.clip(((q - p) * u).sum(1), 0.0, dist)
+        along = ((q - p) * u).sum(1)
+        t = np.clip(along, 0.0, dist)
         gap = np.linalg.norm(p + t[:, None] * u - q, axis=1) - float(np.max(a.half_extent[:2]))
-        penalty += np.where(gap < r + 0.05, 10.0, 0.0)
+        penalty += np.where((gap < r + 0.05) & (along > 0), 10.0, 0.0)  # ahead and near
     return np.asarray(edges[int(np.argmin(dist + penalty))])
 
 
@@ -267,7 +268,7 @@ def push(sub: Any, c: SkillContext) -> list[Phase]:
 def sweep_points(s: GroundedObject, tool_half: np.ndarray) -> np.ndarray:
     """Passes along y across the surface, spaced by the tool's length along x: (2·passes, 2)."""
     span_x = float(s.hi[0] - s.lo[0])
-    passes = max(1, int(np.ceil(span_x / (1.8 * float(tool_half[0])))))
+    passes = max(1, int(np.ceil(span_x / (1.8 * float(tool_half[0])) - 1e-6)))
     xs = (
         np.linspace(s.lo[0] + tool_half[0] * 0.9, s.hi[0] - tool_half[0] * 0.9, passes)
         if passes > 1

@@ -1,0 +1,143 @@
+"""Sub-task skills and sub-goal progress: arrival, gripper events, verification, retries."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from services.common.gateway_api import SubTask
+from services.planner.traj.config import TrajConfig
+from services.planner.traj.controller import (
+    Current,
+    Missing,
+    current_phase,
+    new_progress,
+    record_plan,
+)
+from services.planner.traj.grounding import GroundedObject
+from services.planner.traj.skills import SkillContext, off_table_goal, region_point, sweep_points
+
+CFG = TrajConfig()
+
+
+def obj(name: str, center: list[float], half: list[float]) -> GroundedObject:
+    c, h = np.asarray(center), np.asarray(half)
+    return GroundedObject(name, c, c - h, c + h, 100)
+
+
+CUBE = obj("cube", [0.5, 0.1, 0.02], [0.02, 0.02, 0.02])
+BOWL = obj("bowl", [0.6, -0.1, 0.0225], [0.07, 0.07, 0.0225])
+
+
+def step(p: dict[str, Any], subs: list[SubTask], objs: dict[str, GroundedObject], ee: list[float],
+         width: float = 0.08) -> Current | Missing | None:  # fmt: skip
+    return current_phase(p, subs, objs, set(objs), np.asarray(ee, float), width, CFG)
+
+
+def test_pick_then_place_phases_in_order() -> None:
+    subs = [SubTask(verb="pick", target="cube"), SubTask(verb="place", target="cube",
+            destination="bowl")]  # fmt: skip
+    objs = {"cube": CUBE, "bowl": BOWL}
+    p = new_progress()
+    cur = step(p, subs, objs, [0.4, 0.0, 0.3])
+    assert isinstance(cur, Current) and cur.phase.name == "hover" and cur.phase.grip == 0.0
+    hover = cur.phase.target
+    assert hover is not None
+    assert np.allclose(hover[:2], [0.5, 0.1]) and hover[2] > CUBE.hi[2]  # approach from above
+    cur = step(p, subs, objs, list(hover))
+    assert isinstance(cur, Current) and cur.phase.name == "descend"
+    grasp = cur.phase.target
+    assert grasp is not None and abs(grasp[2] - 0.02) < 1e-9
+    cur = step(p, subs, objs, list(grasp))
+    assert isinstance(cur, Current) and cur.phase.name == "close" and cur.phase.target is None
+    record_plan(p, grasp, cur, cur.phase.hold_steps)  # the fingers had their steps
+    cur = step(p, subs, objs, list(grasp), width=0.04)
+    assert isinstance(cur, Current) and cur.phase.name == "lift" and cur.phase.grip == 1.0
+    lifted = cur.phase.target
+    assert lifted is not None and lifted[2] > grasp[2] + 0.05
+    cur = step(p, subs, objs, list(lifted), width=0.04)  # holding: the pick is verified
+    assert isinstance(cur, Current) and cur.sub_index == 1 and cur.phase.name == "carry"
+    carry = cur.phase.target
+    assert carry is not None and np.allclose(carry[:2], BOWL.center[:2])
+    assert carry[2] > BOWL.hi[2] + 0.02  # the held cube clears the rim
+
+
+def test_failed_grasp_is_retried_from_the_approach() -> None:
+    subs = [SubTask(verb="pick", target="cube")]
+    objs = {"cube": CUBE}
+    p = new_progress()
+    p["phase"] = 4  # past the lift, the last phase
+    cur = step(p, subs, objs, [0.3, 0.0, 0.2], width=0.0)  # closed on nothing
+    assert isinstance(cur, Current) and cur.sub_index == 0 and cur.phase.name == "hover"
+    assert p["retries"] == 1
+    p["phase"] = 4
+    p["retries"] = CFG.max_retries
+    assert step(p, subs, objs, [0.5, 0.1, 0.14], width=0.0) is None  # out of retries: move on
+
+
+def test_stall_counts_as_arrival_near_the_goal_only() -> None:
+    button = obj("red_button", [0.5, 0.0, 0.022], [0.024, 0.024, 0.022])
+    subs = [SubTask(verb="push", target="red_button")]
+    p = new_progress()
+    p["phase"] = 1  # pressing
+    ee = [0.5, 0.0, 0.05]  # 2 cm above the press target: the cap pushes back
+    cur = step(p, subs, {"red_button": button}, ee)
+    assert isinstance(cur, Current) and cur.phase.name == "press"
+    record_plan(p, np.asarray(ee), cur, 4)
+    cur = step(p, subs, {"red_button": button}, [0.5, 0.0, 0.049])
+    assert isinstance(cur, Current) and cur.phase.name == "lift"
+    far = new_progress()
+    far["phase"], far["last_ee"], far["plans"] = 1, [0.5, 0.0, 0.2], 1
+    cur = step(far, subs, {"red_button": button}, [0.5, 0.0, 0.2])  # stuck far away: keep going
+    assert isinstance(cur, Current) and cur.phase.name == "press"
+
+
+def test_unseen_object_is_missing() -> None:
+    cur = step(
+        new_progress(), [SubTask(verb="pick", target="peach")], {"cube": CUBE}, [0.4, 0, 0.3]
+    )
+    assert isinstance(cur, Missing) and cur.name == "peach"
+
+
+def test_push_off_line_aborts_and_reapproaches() -> None:
+    board = obj("board", [0.55, 0.0, 0.002], [0.17, 0.17, 0.002])
+    block = obj("block", [0.45, -0.1, 0.024], [0.02, 0.02, 0.02])
+    subs = [SubTask(verb="push", target="block", destination="board:center")]
+    p = new_progress()
+    cur = step(p, subs, {"board": board, "block": block}, [0.4, 0.0, 0.3])
+    assert isinstance(cur, Current) and cur.phase.name == "hover"
+    goal, u, _ = p["memory"]["push_line"]
+    assert np.allclose(goal, [0.55, 0.0], atol=1e-6)
+    pre = cur.phase.target
+    assert pre is not None and float((np.asarray(pre[:2]) - block.center[:2]) @ np.asarray(u)) < 0
+    p["phase"] = 2
+    moved = obj("block", [0.49, -0.0, 0.024], [0.02, 0.02, 0.02])  # slid 5 cm off the line
+    cur = step(p, subs, {"board": board, "block": moved}, [0.47, -0.04, 0.02])
+    assert isinstance(cur, Current) and cur.phase.name == "hover" and p["retries"] == 1
+
+
+def test_region_points_follow_the_image_convention() -> None:
+    board = obj("board", [0.55, 0.0, 0.002], [0.17, 0.17, 0.002])
+    tl, br = region_point(board, "top_left"), region_point(board, "bottom_right")
+    assert tl[0] < 0.5 and tl[1] < -0.05  # image top = robot side (−x), left = −y
+    assert br[0] > 0.6 and br[1] > 0.05
+    assert np.allclose(region_point(board, "center"), [0.55, 0.0])
+
+
+def test_off_table_goal_takes_the_near_edge_unless_blocked() -> None:
+    flat = obj("flat_block", [0.5, 0.2, 0.01], [0.04, 0.04, 0.01])
+    c = SkillContext({}, np.zeros(3), 0.0, np.array([0.15, -0.35]), np.array([0.85, 0.35]), 0.1)
+    g = off_table_goal(flat, c, [])
+    assert g[1] > 0.35 and abs(g[0] - 0.5) < 1e-9
+    in_the_way = obj("upright_block", [0.5, 0.3, 0.04], [0.015, 0.015, 0.04])
+    assert off_table_goal(flat, c, [in_the_way])[1] < -0.35
+
+
+def test_sweep_covers_the_surface_with_the_tool() -> None:
+    spill = obj("spill", [0.55, 0.0, 0.001], [0.045, 0.06, 0.001])
+    pts = sweep_points(spill, np.array([0.05, 0.025, 0.01]))
+    assert len(pts) == 2  # a 10 cm towel covers the 9 cm spill in one pass
+    assert pts[:, 1].min() < -0.06 - 0.025 and pts[:, 1].max() > 0.06 + 0.025
+    wide = obj("spill", [0.55, 0.0, 0.001], [0.12, 0.06, 0.001])
+    assert len(sweep_points(wide, np.array([0.05, 0.025, 0.01]))) == 6
