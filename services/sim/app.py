@@ -52,7 +52,7 @@ def create_app(settings: SimSettings | None = None) -> FastAPI:
 def _pybullet_ok() -> bool:
     import pybullet as pb
 
-    cid = pb.connect(pb.DIRECT)
+    cid = int(pb.connect(pb.DIRECT))
     ok = cid >= 0
     if ok:
         pb.disconnect(cid)

@@ -213,7 +213,7 @@ class SimEnv:
 
     # -- state ---------------------------------------------------------------------------------
     def snapshot(self) -> int:
-        sid = self.world.client.saveState()
+        sid = int(self.world.client.saveState())
         python = {
             "step": self.step_count,
             "arm": copy.deepcopy(self.robot.state),

@@ -5,7 +5,7 @@ Importing this module registers one id per task (``vlmpc/<CamelCaseTask>-v0``).
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -26,7 +26,7 @@ def gym_id(task: str) -> str:
 class VlmpcEnv(gym.Env[Obs, np.ndarray]):
     """One task family; ``reset(seed=s)`` lays the scene out like ``make_env(task, s)``."""
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 10}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}  # noqa: RUF012 - gym's API
 
     def __init__(
         self,
@@ -50,7 +50,7 @@ class VlmpcEnv(gym.Env[Obs, np.ndarray]):
         lo[6] = 0.0
         self.action_space = spaces.Box(lo, hi, dtype=np.float32)
         far = (camera or CameraConfig()).far_m
-        self.observation_space = spaces.Dict(
+        self.observation_space = spaces.Dict(  # type: ignore[assignment]
             {
                 "rgb": spaces.Box(0, 255, (height, width, 3), np.uint8),
                 "depth": spaces.Box(0.0, far, (height, width), np.float32),
@@ -91,7 +91,7 @@ class VlmpcEnv(gym.Env[Obs, np.ndarray]):
         reward, _, info = self.sim.act(np.asarray(action, np.float64))
         return self._obs(), reward, bool(info["success"]), bool(info["truncated"]), info
 
-    def render(self) -> np.ndarray | None:  # type: ignore[override]
+    def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array" or self.sim is None:
             return None
         return self.sim.render()[0]

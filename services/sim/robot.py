@@ -72,7 +72,8 @@ def axis_angle_matrix(rotvec: np.ndarray) -> np.ndarray:
         return np.eye(3)
     k = rotvec / theta
     Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + np.sin(theta) * Kx + (1 - np.cos(theta)) * (Kx @ Kx)
+    R: np.ndarray = np.eye(3) + np.sin(theta) * Kx + (1 - np.cos(theta)) * (Kx @ Kx)
+    return R
 
 
 def matrix_to_quat(R: np.ndarray) -> list[float]:

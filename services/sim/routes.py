@@ -32,7 +32,7 @@ from services.sim.tasks import TASKS
 from services.sim.world import TIME_STEP_S
 
 router = APIRouter(tags=["sim"])
-NPZ = {"content": {codecs.NPZ_MEDIA_TYPE: {}}}
+NPZ: dict[str, Any] = {"content": {codecs.NPZ_MEDIA_TYPE: {}}}
 
 
 def get_store(request: Request) -> EnvStore:

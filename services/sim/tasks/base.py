@@ -130,7 +130,7 @@ class Task(ABC):
         """A target that follows body ``name`` (re-read each step), optionally at a fixed z."""
 
         def target() -> np.ndarray:
-            p = self.world.position(name) + np.asarray(offset, float)
+            p: np.ndarray = self.world.position(name) + np.asarray(offset, float)
             if z is not None:
                 p[2] = z
             return p

@@ -59,7 +59,8 @@ class MoveToArea(Task):
         self.instruction = self.pick_instruction(area=self.area)
 
     def goal_xy(self) -> np.ndarray:
-        return np.asarray(BOARD_CENTER_M) + np.asarray(AREAS[self.area])
+        goal: np.ndarray = np.asarray(BOARD_CENTER_M) + np.asarray(AREAS[self.area])
+        return goal
 
     def subgoals(self) -> list[bool]:
         d = np.linalg.norm(self.world.position("block")[:2] - self.goal_xy())
