@@ -8,7 +8,7 @@ from typing import Any
 
 import orjson
 
-from services.common.gateway_api import ENDPOINTS, GatewayRequest
+from services.common.gateway_api import ENDPOINTS, GatewayRequest, SubTask
 from services.common.problems import ProblemError
 from services.common.service import ServiceMetrics
 from services.vlm_gateway import handlers
@@ -64,6 +64,7 @@ class Gateway:
         self.vocab = Vocabulary.load(settings.vocabulary_path)
         self.rules = RuleParams()
         self._backends: dict[str, Backend] = {}
+        self.plans: dict[tuple[str, str | None], tuple[str | None, list[SubTask]]] = {}
         for endpoint in ENDPOINTS:  # fail at start-up on a typo, not at the first request
             self.spec(endpoint, None)
         if settings.fallback_backend:

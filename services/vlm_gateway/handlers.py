@@ -76,7 +76,12 @@ def display(gw: Gateway, cls: str) -> str:
 
 
 def _plan(gw: Gateway, p: Prepared) -> tuple[str | None, list[SubTask]]:
-    task, subtasks = parse_instruction(p.req.instruction, gw.vocab, p.req.task)
+    key = (p.req.instruction, p.req.task)
+    if key not in gw.plans:  # an episode repeats its instruction every step: parse it once
+        if len(gw.plans) > 4096:
+            gw.plans.clear()
+        gw.plans[key] = parse_instruction(p.req.instruction, gw.vocab, p.req.task)
+    task, subtasks = gw.plans[key]
     if not subtasks:
         raise ProblemError(
             422,

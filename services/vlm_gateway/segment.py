@@ -51,12 +51,13 @@ def label_pixels(
     c = colours.astype(np.float32)
     cc = (c * c).sum(1)  # C
     gain = (p @ c.T) / cc  # N×C: best k for each colour (least squares)
-    resid = np.linalg.norm(p[:, None, :] - gain[..., None] * c[None], axis=2) / np.sqrt(cc)
+    # |p − k·c|² / |c|² = |p|²/|c|² − k² (the least-squares residual), no N×C×3 temporaries
+    r2 = np.maximum((p * p).sum(1)[:, None] / cc - gain * gain, 0.0)
     # greyish colours sit close to the grey robot and background: they get a tighter tolerance
     chroma = (c.max(1) - c.min(1)) / np.maximum(c.max(1), 1.0)
     tol = params.max_residual * np.minimum(1.0, chroma / 0.5)
-    ok = (gain >= params.min_gain) & (gain <= params.max_gain) & (resid <= tol)
-    resid = np.where(ok, resid, np.inf)
+    ok = (gain >= params.min_gain) & (gain <= params.max_gain) & (r2 <= tol * tol)
+    resid = np.where(ok, np.sqrt(r2), np.inf)
     best = resid.argmin(1)
     best_res = resid[np.arange(len(best)), best]
     labels = np.where(np.isfinite(best_res), best, -1).reshape(image.shape[:2])

@@ -1,0 +1,224 @@
+"""VLM gateway benchmark: cache-hit latency over HTTP, local latency per endpoint, local accuracy.
+
+    .venv/bin/python -m bench.gateway_bench [--scenes 240] [--hits 300] [--port 18190]
+
+1. Cache-hit latency over HTTP (p50/p95, target p50 ≤ 3 ms): a real gateway process on loopback,
+   one identical ``/v1/localize`` call repeated (Redis when ``REDIS_URL`` answers, else the
+   in-process LRU; both when Redis is up).
+2. ``local`` backend latency per endpoint at 128×128 (target ≤ 20 ms), computed every time
+   (``no-store``), with depth and camera sent, in process.
+3. ``local`` accuracy against the sim's ground-truth boxes over random scenes of all tasks
+   (random seeds, 0–40 scripted-expert steps so the arm moves, occludes and carries objects):
+   detection rate and mean IoU per class (targets ≥ 95 %, ≥ 0.7). The task is *not* given: the
+   gateway infers the scene from the instruction, as it must for a plain language request.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import http.client
+import os
+import statistics
+import subprocess
+import sys
+import time
+from collections import defaultdict
+
+import httpx
+import numpy as np
+import orjson
+import redis
+
+from services.common.codecs import encode_png
+from services.common.gateway_api import ENDPOINTS, RESULTS, DetectRequest, LocalizeRequest
+from services.common.schemas import Box
+from services.common.service import ServiceMetrics
+from services.launcher import redis_reachable
+from services.sim.core import TASKS, make_env, make_expert
+from services.vlm_gateway.cache import LRUStore
+from services.vlm_gateway.gateway import Gateway
+from services.vlm_gateway.handlers import display
+from services.vlm_gateway.settings import GatewaySettings
+
+
+def pct(xs: list[float], q: float) -> float:
+    return float(np.percentile(np.asarray(xs), q))
+
+
+def sim_observation(task: str, seed: int, steps: int, size: int = 128) -> tuple[object, object]:
+    env = make_env(task, seed, (size, size))
+    try:
+        expert = make_expert(env)
+        for _ in range(steps):
+            env.act(expert.act())
+        return env.observe(), env.ground_truth_boxes()
+    finally:
+        env.close()
+
+
+def cache_hit_latency(port: int, hits: int, redis_url: str | None) -> None:
+    env = {**os.environ, "GATEWAY_PORT": str(port), "GATEWAY_LOG_LEVEL": "WARNING"}
+    env.pop("REDIS_URL", None)
+    if redis_url:
+        env["REDIS_URL"] = redis_url
+        env["GATEWAY_CACHE_NAMESPACE"] = f"vlmgw-bench:{os.getpid()}"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "services.vlm_gateway"],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    try:
+        obs, _ = sim_observation("put_in_bowl", 1, 0)
+        body = LocalizeRequest(
+            image=obs.rgb,  # type: ignore[attr-defined]
+            instruction="put the orange cube in the blue bowl",
+        ).model_dump(mode="json", exclude_none=True)
+        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=10) as client:
+            deadline = time.monotonic() + 60
+            while True:
+                try:
+                    if client.get("/readyz").status_code == 200:
+                        break
+                except httpx.HTTPError:
+                    pass
+                if time.monotonic() > deadline:
+                    raise RuntimeError("gateway did not become ready")
+                time.sleep(0.1)
+            first = client.post("/v1/localize", json=body).json()
+            with_httpx = []
+            for _ in range(hits):
+                t0 = time.perf_counter()
+                r = client.post("/v1/localize", json=body)
+                with_httpx.append((time.perf_counter() - t0) * 1000)
+                assert r.json()["cache"] == "hit"
+        # a plain keep-alive HTTP/1.1 client: the figure is the server's, not httpx's overhead
+        conn = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
+        raw = orjson.dumps(body)
+        plain = []
+        for _ in range(hits):
+            t0 = time.perf_counter()
+            conn.request("POST", "/v1/localize", raw, {"Content-Type": "application/json"})
+            answer = conn.getresponse().read()
+            plain.append((time.perf_counter() - t0) * 1000)
+            assert b'"cache":"hit"' in answer
+        conn.close()
+        cache = "redis" if redis_url else "in-process LRU"
+        print(
+            f"cache-hit latency over HTTP ({cache}, {len(body['image'])} B image, n={hits}): "
+            f"p50 {pct(plain, 50):.2f} ms  p95 {pct(plain, 95):.2f} ms  target p50 <= 3 ms\n"
+            f"  same through httpx.Client: p50 {pct(with_httpx, 50):.2f} ms  "
+            f"p95 {pct(with_httpx, 95):.2f} ms; first call (a miss) {first['latency_ms']:.1f} ms "
+            "server-side"
+        )
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        if redis_url:
+            r = redis.Redis.from_url(redis_url)
+            for key in r.scan_iter(f"vlmgw-bench:{os.getpid()}:*"):
+                r.delete(key)
+
+
+async def local_latency(repeats: int) -> None:
+    gw = Gateway(GatewaySettings(), LRUStore(), ServiceMetrics("bench"))
+    print(f"local backend latency per endpoint at 128x128 (no-store, depth+camera, n={repeats}):")
+    scenes = [sim_observation(t, 5, 10)[0] for t in TASKS]
+    instructions = {t: make_env(t, 5, (32, 32)).instruction for t in TASKS}
+    for endpoint, (req_type, _) in ENDPOINTS.items():
+        times = []
+        for obs, task in zip(scenes, TASKS, strict=True):
+            extra = {"prompt": "gripper . cube . bowl"} if endpoint == "detect" else {}
+            req = req_type(
+                image=obs.rgb,  # type: ignore[attr-defined]
+                instruction=instructions[task],
+                depth=obs.depth,  # type: ignore[attr-defined]
+                intrinsics=obs.intrinsics,  # type: ignore[attr-defined]
+                world_T_cam=obs.world_T_cam,  # type: ignore[attr-defined]
+                **extra,
+            )
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                await gw.handle(endpoint, req, "no-store")
+                times.append((time.perf_counter() - t0) * 1000)
+        assert endpoint in RESULTS
+        print(
+            f"  {endpoint:<10} p50 {pct(times, 50):6.2f} ms  p95 {pct(times, 95):6.2f} ms  "
+            f"target <= 20 ms"
+        )
+
+
+async def accuracy(scenes: int, seed: int) -> None:
+    gw = Gateway(GatewaySettings(), LRUStore(), ServiceMetrics("bench"))
+    rng = np.random.default_rng(seed)
+    ious: dict[str, list[float]] = defaultdict(list)
+    found: dict[str, list[int]] = defaultdict(list)
+    tasks = list(TASKS)
+    t0 = time.perf_counter()
+    for i in range(scenes):
+        task = tasks[i % len(tasks)]
+        env = make_env(task, int(rng.integers(1 << 30)), (128, 128))
+        try:
+            expert = make_expert(env)
+            for _ in range(int(rng.integers(0, 41))):
+                env.act(expert.act())
+            rgb, _ = env.render()
+            truth = env.ground_truth_boxes()
+            instruction = env.instruction
+        finally:
+            env.close()
+        phrases = {display(gw, c): c for c in truth}
+        req = DetectRequest(
+            image=encode_png(rgb), instruction=instruction, prompt=" . ".join(phrases)
+        )
+        body = await gw.handle("detect", req, "no-store")
+        boxes = {b["label"]: Box(**b) for b in orjson.loads(body)["result"]["boxes"]}
+        for phrase, cls in phrases.items():
+            got = boxes.get(phrase)
+            found[cls].append(int(got is not None))
+            ious[cls].append(got.iou(truth[cls]) if got is not None else 0.0)
+    secs = time.perf_counter() - t0
+    print(f"local accuracy vs sim ground truth: {scenes} random scenes, all {len(tasks)} tasks "
+          f"({secs:.0f} s), task inferred from the instruction")  # fmt: skip
+    print(f"  {'class':<14} {'n':>4} {'detected':>9} {'IoU>=0.5':>9} {'mean IoU':>9}")
+    for cls in sorted(ious):
+        n = len(ious[cls])
+        hit50, det, miou = (
+            np.mean([x >= 0.5 for x in ious[cls]]),
+            np.mean(found[cls]),
+            np.mean(ious[cls]),
+        )
+        print(f"  {cls:<14} {n:>4} {det:>9.1%} {hit50:>9.1%} {miou:>9.3f}")
+    all_found = [x for v in found.values() for x in v]
+    all_iou = [x for v in ious.values() for x in v]
+    print(f"  {'all':<14} {len(all_iou):>4} {np.mean(all_found):>9.1%} "
+          f"{np.mean([x >= 0.5 for x in all_iou]):>9.1%} {np.mean(all_iou):>9.3f}"
+          "   targets: detected >= 95 %, mean IoU >= 0.7")  # fmt: skip
+    worst = min(ious, key=lambda c: statistics.fmean(ious[c]))
+    print(f"  weakest class: {worst} (mean IoU {statistics.fmean(ious[worst]):.3f})")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--scenes", type=int, default=240)
+    ap.add_argument("--hits", type=int, default=300)
+    ap.add_argument("--repeats", type=int, default=10)
+    ap.add_argument("--port", type=int, default=18190)
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    cache_hit_latency(args.port, args.hits, None)
+    redis_url = os.environ.get("REDIS_URL", "redis://127.0.0.1:6379/0")
+    if redis_reachable(redis_url):
+        cache_hit_latency(args.port + 1, args.hits, redis_url)
+    asyncio.run(local_latency(args.repeats))
+    asyncio.run(accuracy(args.scenes, args.seed))
+
+
+if __name__ == "__main__":
+    main()
