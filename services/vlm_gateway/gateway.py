@@ -91,7 +91,7 @@ class Gateway:
         if name not in self._backends:
             b = BACKENDS[name](self.settings)
             if hasattr(b, "on_call"):
-                b.on_call = self._upstream_hook(name)  # type: ignore[attr-defined]
+                b.on_call = self._upstream_hook(name)
             self._backends[name] = b
         return self._backends[name]
 

@@ -108,10 +108,10 @@ class RetryPolicy:
     """A ``Retry-After`` longer than this is not waited for: the caller gets a 503 at once."""
 
     def delay_s(self, attempt: int, err: UpstreamError) -> float:
-        base = min(self.max_backoff_s, self.backoff_s * 2**attempt)
+        base = float(min(self.max_backoff_s, self.backoff_s * 2**attempt))
         jittered = base * (0.5 + random.random() / 2)  # "equal jitter": spread retries out
         if err.retry_after_s is not None:
-            return err.retry_after_s + 0.1 * jittered  # the server's wait, de-synchronised
+            return float(err.retry_after_s) + 0.1 * jittered  # the server's wait, de-synchronised
         return jittered
 
 

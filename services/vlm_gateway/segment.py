@@ -96,10 +96,12 @@ class ColourSegmenter:
             mask = labels == i
             if not mask.any():
                 continue
-            _, comp, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), 8)
+            _, comp, stats, _ = cv2.connectedComponentsWithStats(
+                mask.astype(np.uint8), connectivity=8
+            )
             areas = stats[1:, cv2.CC_STAT_AREA]
             floor = max(min_area, self.params.min_area_rel * float(areas.max()))
-            keep = [j + 1 for j in np.flatnonzero(areas >= floor)]
+            keep = [int(j) + 1 for j in np.flatnonzero(areas >= floor)]
             if not keep:
                 continue
             if len(names) == 1:

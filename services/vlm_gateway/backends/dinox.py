@@ -16,7 +16,7 @@ import orjson
 
 from services.common.http import make_client
 from services.common.schemas import Box
-from services.vlm_gateway.backends.base import Detected, Located, Prepared, register
+from services.vlm_gateway.backends.base import Answer, Detected, Located, Prepared, register
 from services.vlm_gateway.backends.openai import _match_phrase, data_url
 from services.vlm_gateway.reliability import (
     CircuitBreaker,
@@ -32,8 +32,9 @@ from services.vlm_gateway.settings import GatewaySettings
 
 def _data(body: Any) -> dict[str, Any]:
     """The API wraps answers as ``{"code": 0, "msg": .., "data": {...}}``."""
-    if isinstance(body, dict) and isinstance(body.get("data"), dict):
-        return body["data"]
+    data = body.get("data") if isinstance(body, dict) else None
+    if isinstance(data, dict):
+        return data
     return body if isinstance(body, dict) else {}
 
 
@@ -142,7 +143,7 @@ class DinoXBackend:
             found[ph].append(Detected(box))
         return Located(found, orjson.dumps(objects).decode(), self.model, "dinox-detection", 1)
 
-    async def ask(self, prompt_id: str, p: Prepared, values: dict[str, str]) -> Any:
+    async def ask(self, prompt_id: str, p: Prepared, values: dict[str, str]) -> Answer:
         raise UpstreamError("client", "dinox only detects; chain it after a reasoner", 422)
 
     async def aclose(self) -> None:

@@ -6,7 +6,7 @@ import orjson
 
 from services.common.problems import ProblemError
 from services.common.schemas import Box
-from services.vlm_gateway.backends.base import Detected, Located, Prepared, register
+from services.vlm_gateway.backends.base import Answer, Detected, Located, Prepared, register
 from services.vlm_gateway.rules import RULES_VERSION
 from services.vlm_gateway.scene import Vocabulary
 from services.vlm_gateway.segment import ColourSegmenter
@@ -71,7 +71,7 @@ class LocalBackend:
                 found[ph] = []
         return Located(found, _raw(found), self.model, "local-segmentation", LOCAL_VERSION)
 
-    async def ask(self, prompt_id: str, p: Prepared, values: dict[str, str]) -> object:
+    async def ask(self, prompt_id: str, p: Prepared, values: dict[str, str]) -> Answer:
         raise ProblemError(422, "the local backend answers prompts by rules, not templates")
 
     async def aclose(self) -> None:
