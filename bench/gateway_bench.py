@@ -204,6 +204,35 @@ async def accuracy(scenes: int, seed: int) -> None:
     print(f"  weakest class: {worst} (mean IoU {statistics.fmean(ious[worst]):.3f})")
 
 
+async def sub_goal_agreement(episodes: int, every: int = 3) -> None:
+    """put_in_bowl along expert episodes: does localize name the sim's next sub-goal?"""
+    gw = Gateway(GatewaySettings(), LRUStore(), ServiceMetrics("bench"))
+    agree: list[int] = []
+    for seed in range(episodes):
+        env = make_env("put_in_bowl", 1000 + seed, (128, 128))
+        try:
+            expert = make_expert(env)
+            for step in range(env.step_limit):
+                env.act(expert.act())
+                if step % every:
+                    continue
+                obs = env.observe()
+                want = 1 if env.task.subgoals()[0] else 0  # type: ignore[attr-defined]
+                req = LocalizeRequest(
+                    image=obs.rgb, instruction=env.instruction, depth=obs.depth,
+                    intrinsics=obs.intrinsics, world_T_cam=obs.world_T_cam,
+                    achieved=[{"gripper_closed": obs.gripper_closed}],  # proprioception
+                )  # fmt: skip
+                got = orjson.loads(await gw.handle("localize", req, "no-store"))["result"]
+                agree.append(int(got["subtask_index"] == want))
+        finally:
+            env.close()
+    print(
+        f"next sub-goal agreement with the sim (put_in_bowl, {episodes} expert episodes, "
+        f"{len(agree)} frames, hint: gripper_closed from the observation): {np.mean(agree):.1%}"
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--scenes", type=int, default=240)
@@ -211,6 +240,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=10)
     ap.add_argument("--port", type=int, default=18190)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--episodes", type=int, default=10)
     args = ap.parse_args()
     cache_hit_latency(args.port, args.hits, None)
     redis_url = os.environ.get("REDIS_URL", "redis://127.0.0.1:6379/0")
@@ -218,6 +248,7 @@ def main() -> None:
         cache_hit_latency(args.port + 1, args.hits, redis_url)
     asyncio.run(local_latency(args.repeats))
     asyncio.run(accuracy(args.scenes, args.seed))
+    asyncio.run(sub_goal_agreement(args.episodes))
 
 
 if __name__ == "__main__":

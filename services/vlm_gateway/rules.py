@@ -3,9 +3,10 @@
 Inputs are boxes found in the image (by any locator) and, when depth and camera are sent, their
 3-D centres; never simulator state.
 
-* Next sub-goal: start after the sub-tasks the caller reports as achieved, then skip those the
-  image shows done: ``pick X`` is done when X is held (caller hint ``grasped`` or X's centre
-  within ``near_m`` of the gripper), ``reach X`` when the gripper is at X, ``place X → Y`` /
+* Next sub-goal: start after the sub-tasks the caller reports as achieved and after the last one
+  the image shows done: ``pick X`` is done when X is held (caller hint ``grasped``, or X's
+  centre within ``near_m`` of the fingertips unless the hint ``gripper_closed`` is false),
+  ``reach X`` when the gripper is at X, ``place X → Y`` /
   ``push X → region`` when X's centre lies inside Y. The sub-goal is X for pick/reach/push
   and Y for place/wipe/push-to-region.
 * Switcher (w_D of Eq. 14): 1 with a goal image, a single sub-goal and nothing to avoid; 0.5 with a
@@ -120,7 +121,10 @@ def _hint(s: SceneState, name: str) -> bool | None:
 def subtask_done(task: SubTask, s: SceneState, p: RuleParams) -> bool:
     if task.verb == "pick":
         held = _hint(s, "grasped")
-        return held if held is not None else _near(task.target, GRIPPER, s, p)
+        if held is not None:
+            return held
+        # near the fingertips and (when the caller says) the fingers closed
+        return _near(task.target, GRIPPER, s, p) and _hint(s, "gripper_closed") is not False
     if task.verb == "reach":
         return _near(task.target, GRIPPER, s, p)
     if task.verb in ("place", "push") and task.destination and task.destination != OFF_TABLE:
@@ -129,9 +133,12 @@ def subtask_done(task: SubTask, s: SceneState, p: RuleParams) -> bool:
 
 
 def current_subtask(subtasks: list[SubTask], start: int, s: SceneState, p: RuleParams) -> int:
-    """Index of the sub-task to work on: after ``start``, skip those the image shows done."""
-    i = min(start, len(subtasks) - 1)
-    while i < len(subtasks) - 1 and subtask_done(subtasks[i], s, p):
+    """Index of the sub-task to work on: after ``start`` and after the last one the image shows
+    done (a cube in the bowl means it was picked, whatever the gripper does now)."""
+    last = len(subtasks) - 1
+    done = [subtask_done(t, s, p) for t in subtasks]
+    i = min(max(start, *(j + 1 for j, d in enumerate(done) if d), 0), last)
+    while i < last and done[i]:
         i += 1
     return i
 

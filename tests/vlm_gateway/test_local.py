@@ -105,9 +105,27 @@ def test_next_sub_goal_advances_when_the_object_is_held() -> None:
     assert rules.current_subtask(plan, 0, far, p) == 0
     held = _state(gripper=(0.5, 0, 0.3), cube=(0.5, 0.0, 0.27), bowl=(0.4, -0.1, 0.03))
     assert rules.current_subtask(plan, 0, held, p) == 1
+    held.hints["gripper_closed"] = False  # at the cube with open fingers: not held yet
+    assert rules.current_subtask(plan, 0, held, p) == 0
     far.hints["grasped"] = True  # the caller's hint wins over the geometry
     assert rules.current_subtask(plan, 0, far, p) == 1
     assert rules.sub_goal_of(plan[1]) == "bowl"
+
+
+def test_a_placed_object_means_the_pick_is_behind_us() -> None:
+    from services.common.schemas import Box
+
+    plan = [
+        SubTask(verb="pick", target="cube"),
+        SubTask(verb="place", target="cube", destination="bowl"),
+    ]
+    boxes = {
+        "gripper": Box(x1=0, y1=0, x2=10, y2=10),
+        "cube": Box(x1=52, y1=52, x2=58, y2=58),
+        "bowl": Box(x1=40, y1=40, x2=70, y2=70),
+    }
+    s = rules.SceneState(boxes=boxes)  # 2-D only: no depth sent
+    assert rules.current_subtask(plan, 0, s, rules.RuleParams()) == 1
 
 
 def test_switch_weights() -> None:
