@@ -91,7 +91,7 @@ def test_segmentation_of_shaded_flat_colours() -> None:
 def _state(**centres: tuple[float, float, float]) -> rules.SceneState:
     from services.common.schemas import Box
 
-    boxes = {k: Box(x1=0, y1=0, x2=1, y2=1, label=k) for k in centres}
+    boxes = {k: Box(x1=20 * i, y1=0, x2=20 * i + 5, y2=5, label=k) for i, k in enumerate(centres)}
     return rules.SceneState(boxes=boxes, centres={k: np.array(v) for k, v in centres.items()})
 
 
