@@ -23,7 +23,9 @@ PUSH_Z_M = 0.02  # fingertips at most this high above the table when pushing
 FINGER_M = 0.012  # half the closed fingers' thickness along a push
 PRESS_DEPTH_M = 0.014  # below the top face of a button
 PUSH_OVERSHOOT_M = 0.05  # off-table pushes end this far past the edge
-PUSH_OFF_LINE_M = 0.025  # the pushed object this far off the push line: re-approach
+PUSH_OFF_LINE_M = 0.025  # this far off the push line: re-approach
+LOCK_AWAY_M = 0.15  # a static object's sighting improves only while the hand is this far away
+PUSH_ADVANCE_M = 0.05  # a steered push aims this far past the point behind the object
 
 
 @dataclass(frozen=True)
@@ -61,15 +63,22 @@ class SkillContext:
         return self.objects[name]
 
     def locked(self, name: str) -> GroundedObject:
-        """``name`` as first seen in this attempt, then frozen: for objects that do not move by
-        themselves, since once the hand (and what it holds) comes over them the camera sees less
-        of them and more of the hand."""
+        """``name`` for objects that do not move by themselves: the best sighting of this attempt
+        (the most pixels) while the hand is away from it, then frozen — once the hand, or what it
+        holds, comes over it the camera sees less of it and more of the hand."""
         key = f"locked:{name}"
-        if key not in self.memory:
-            o = self.obj(name)
-            self.memory[key] = [o.center.tolist(), o.lo.tolist(), o.hi.tolist()]
-        center, lo, hi = (np.asarray(v) for v in self.memory[key])
-        return GroundedObject(name, center, lo, hi, 0)
+        o = self.objects.get(name)
+        kept = self.memory.get(key)
+        if o is not None and (kept is None or (self._away(o) and o.n_points > kept[3])):
+            kept = [o.center.tolist(), o.lo.tolist(), o.hi.tolist(), o.n_points]
+            self.memory[key] = kept
+        if kept is None:
+            raise KeyError(name)
+        center, lo, hi = (np.asarray(v) for v in kept[:3])
+        return GroundedObject(name, center, lo, hi, int(kept[3]))
+
+    def _away(self, o: GroundedObject) -> bool:
+        return float(np.linalg.norm(self.ee[:2] - o.center[:2])) > LOCK_AWAY_M
 
 
 Skill = Callable[[Any, SkillContext], list[Phase]]
@@ -203,9 +212,12 @@ def push_goal(sub: Any, c: SkillContext) -> np.ndarray:
 
 @skill("push", "slide", "move")
 def push(sub: Any, c: SkillContext) -> list[Phase]:
-    """Come down behind the object on the line to its goal, push along the line, lift. The line
-    is fixed for the attempt (re-aiming from a moving object drives the fingers past it); if the
-    object leaves the line the attempt is aborted and re-planned from where the object is."""
+    """Come down behind the object on the line to its goal, push, lift.
+
+    To a place on the table the push is steered: each re-plan aims at the point just behind the
+    object as it is now, on its line to the goal, a little ahead, until the object is there; if
+    the fingers fall off that line the attempt is re-planned from the approach. Off the table the
+    line is fixed (the object is to leave it, not to stop anywhere)."""
     if not sub.destination:
         return press(sub, c)
     # still until the fingers touch it, and half hidden by the hand coming down behind it
@@ -221,41 +233,43 @@ def push(sub: Any, c: SkillContext) -> list[Phase]:
     c.memory["push_height_m"] = height
     goal, u, contact = c.memory["push_line"]
     goal, u = np.asarray(goal), np.asarray(u)
-    pre = o.center[:2] - u * (contact + 0.03)
-    end = goal - u * contact
     z = c.table_z + float(np.clip(0.6 * height, 0.008, PUSH_Z_M))
     hover = z + c.hover_m * 0.7
     on_table = str(sub.destination) != OFF_TABLE
     dest = str(sub.destination).partition(":")[0]
     ig = (sub.target, dest)
+    pre = o.center[:2] - u * (contact + 0.03)
+    if on_table:
+        q = o.center[:2]
+        dist = float(np.linalg.norm(goal - q))
+        v = (goal - q) / max(dist, 1e-9)
+        end = q - v * contact + v * min(PUSH_ADVANCE_M, dist)
+    else:
+        end = goal - u * contact
 
     def arrived(objs: dict[str, GroundedObject]) -> bool:
         q = objs.get(sub.target)
-        return on_table and q is not None and float(np.linalg.norm(q.center[:2] - goal)) < 0.03
+        return on_table and q is not None and float(np.linalg.norm(q.center[:2] - goal)) < 0.02
 
     def off_line(objs: dict[str, GroundedObject]) -> bool:
         q = objs.get(sub.target)
         if q is None or arrived(objs):
             return False
+        if on_table:  # the fingers beside, not behind, the object
+            w = (goal - q.center[:2]) / max(float(np.linalg.norm(goal - q.center[:2])), 1e-9)
+            rel = c.ee[:2] - q.center[:2]
+            return abs(float(rel[0] * w[1] - rel[1] * w[0])) > PUSH_OFF_LINE_M + 0.01
         rel = q.center[:2] - goal
         return abs(float(rel[0] * u[1] - rel[1] * u[0])) > PUSH_OFF_LINE_M
 
     return [
         Phase("hover", _at(pre, hover), 1.0, 0.02, avoid_also=(sub.target,), ignore=(dest,)),
-        Phase(
-            "descend",
-            _at(pre, z),
-            1.0,
-            0.008,
-            avoid_also=(sub.target,),
-            ignore=(dest,),
-            speed_m=0.03,
-        ),
+        Phase("descend", _at(pre, z), 1.0, 0.008, ignore=ig, speed_m=0.03),  # straight down
         Phase(
             "push",
             _at(end, z),
             1.0,
-            0.01,
+            0.0 if on_table else 0.01,  # steered: over when the object is there, not the hand
             ignore=ig,
             done_when=arrived,
             abort_when=off_line,
