@@ -137,7 +137,10 @@ def current_subtask(subtasks: list[SubTask], start: int, s: SceneState, p: RuleP
     done (a cube in the bowl means it was picked, whatever the gripper does now)."""
     last = len(subtasks) - 1
     done = [subtask_done(t, s, p) for t in subtasks]
-    i = min(max(start, *(j + 1 for j, d in enumerate(done) if d), 0), last)
+    # only an object seen at its destination settles the past; a held object (or the caller's
+    # "grasped") says nothing about *which* pick is done, so picks advance one by one
+    settled = [j + 1 for j, t in enumerate(subtasks) if done[j] and t.verb in ("place", "push")]
+    i = min(max(start, *settled, 0), last)
     while i < last and done[i]:
         i += 1
     return i

@@ -128,6 +128,21 @@ def test_a_placed_object_means_the_pick_is_behind_us() -> None:
     assert rules.current_subtask(plan, 0, s, rules.RuleParams()) == 1
 
 
+def test_long_horizon_progress_with_the_grasped_hint() -> None:
+    _, plan = parse_instruction("put the peach on the plate and then clean the spill", VOCAB)
+    p = rules.RuleParams()
+    s = _state(gripper=(0.5, 0, 0.2), peach=(0.5, 0.0, 0.18), plate=(0.6, -0.2, 0.0),
+               towel=(0.4, 0.2, 0.0), spill=(0.6, 0.2, 0.0))  # fmt: skip
+    s.hints["grasped"] = True  # carrying the peach: place it next, not wipe
+    assert rules.current_subtask(plan, 0, s, p) == 1
+    s.boxes["peach"] = s.boxes["plate"].model_copy()  # the peach now lies on the plate
+    s.centres["peach"] = np.array([0.6, -0.2, 0.02])
+    s.hints["grasped"] = False
+    assert rules.current_subtask(plan, 0, s, p) == 2  # go and take the towel
+    s.hints["grasped"] = True
+    assert rules.current_subtask(plan, 0, s, p) == 3  # towel in hand: wipe the spill
+
+
 def test_switch_weights() -> None:
     button = [SubTask(verb="push", target="red_button")]
     pick_place = [
