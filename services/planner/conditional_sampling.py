@@ -28,12 +28,15 @@ def blend_mean(
 
     Before the first step there is no previous plan, so μ_sub := μ_VLM. The gripper entry is a
     probability of closing, so it is the weighted *average* (divided by w_VLM + w_sub) and stays
-    in [0, 1] whatever the weights.
+    in [0, 1] whatever the weights. A tie (0.5: the VLM and the warm start disagree with equal
+    weight) goes to the VLM — the fresh observation wins; otherwise a closed gripper could never
+    reopen, since the warm start of a closed plan says "closed" again.
     """
     sub = mu_vlm_t if mu_sub is None else mu_sub.to(torch.float32).reshape(7)
     mu = w_vlm * mu_vlm_t + w_sub * sub
     total = w_vlm + w_sub
-    mu[GRIPPER] = (w_vlm * mu_vlm_t[GRIPPER] + w_sub * sub[GRIPPER]) / total if total > 0 else 0.0
+    g = (w_vlm * mu_vlm_t[GRIPPER] + w_sub * sub[GRIPPER]) / total if total > 0 else 0.0
+    mu[GRIPPER] = mu_vlm_t[GRIPPER] if abs(float(g) - 0.5) < 1e-6 else g
     return mu
 
 

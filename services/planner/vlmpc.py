@@ -73,6 +73,14 @@ def label_colour(label: str) -> tuple[float, float, float] | None:
     return _colour_table().get(label.strip().lower())
 
 
+GRASP_WIDTH_M = 0.004  # closed fingers held apart by more than this are holding something
+
+
+def holding(gripper_closed: bool, gripper_width_m: float) -> bool:
+    """Proprioception only: the gripper was told to close but its fingers are kept apart."""
+    return gripper_closed and gripper_width_m > GRASP_WIDTH_M
+
+
 def resize_rgb(img: np.ndarray, size: int) -> np.ndarray:
     if img.shape[:2] == (size, size):
         return img
@@ -83,6 +91,21 @@ def scale_box(box: Box, sx: float, sy: float) -> list[float]:
     """A box to a resized image's pixels (pixel centres at integers on both images)."""
     return [(box.x1 + 0.5) * sx - 0.5, (box.y1 + 0.5) * sy - 0.5,
             (box.x2 + 0.5) * sx - 0.5, (box.y2 + 0.5) * sy - 0.5]  # fmt: skip
+
+
+def remember_sub_goal(loc: LocalizeResult, state: dict[str, Any]) -> tuple[LocalizeResult, bool]:
+    """φC's answer with an occluded sub-goal filled in from the last step it was seen in.
+
+    The gripper hides the object it is about to grasp; the object has not moved because it was
+    hidden, so its last box stands in (same sub-goal name only). Returns (result, remembered).
+    """
+    last = state.get("last_sub_goal")
+    if loc.sub_goal is not None:
+        state["last_sub_goal"] = {"name": loc.sub_goal_name, "box": loc.sub_goal.model_dump()}
+        return loc, False
+    if last is not None and last["name"] == loc.sub_goal_name:
+        return loc.model_copy(update={"sub_goal": Box.model_validate(last["box"])}), True
+    return loc, False
 
 
 def _r(x: torch.Tensor | np.ndarray, nd: int = 5) -> Any:
@@ -122,7 +145,7 @@ class VLMPC:
             "depth": obs.depth,
             "intrinsics": obs.intrinsics,
             "world_T_cam": obs.world_T_cam,
-            "achieved": [{"gripper_closed": obs.gripper_closed}],
+            "achieved": [{"grasped": holding(obs.gripper_closed, obs.gripper_width_m)}],
         }
         jobs: dict[str, Any] = {}
         if self.variant.mean == "vlm":
@@ -199,7 +222,9 @@ class VLMPC:
         timings["pixel_cost_ms"] = (time.perf_counter() - t0) * 1000.0
         c_vlm, tracked, overlays = None, None, []
         loc: LocalizeResult | None = answers["localize"].result if "localize" in answers else None
+        remembered = False
         if loc is not None:
+            loc, remembered = remember_sub_goal(loc, ctx.state)
             overlays = [b for b in [loc.end_effector, loc.sub_goal, *loc.interference] if b]
         if loc is not None and loc.end_effector is not None and loc.sub_goal is not None:
             h, w = ctx.rgb.shape[:2]
@@ -249,6 +274,7 @@ class VLMPC:
             "chosen_index": best,
             "sequence": _r(seq[best], 6),
             "w_D": w_d,
+            "sub_goal_remembered": remembered,
             "costs": {
                 "pixel": _r(c_pixel, 4) if c_pixel is not None else None,
                 "vlm": _r(c_vlm, 3) if c_vlm is not None else None,

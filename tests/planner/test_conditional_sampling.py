@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from services.planner import conditional_sampling as cs
@@ -33,6 +34,14 @@ def test_blend_mean_is_the_weighted_sum_with_gripper_averaged() -> None:
     assert torch.allclose(mu, want)
     # no previous plan: μ_sub := μ_VLM
     assert torch.allclose(cs.blend_mean(mu_v, None, 0.5, 0.5), mu_v)
+    # a gripper tie goes to the VLM, both ways (else a closed gripper could never reopen)
+    closed_sub = mu_sub.clone()
+    closed_sub[6] = 1.0
+    opened = mu_v.clone()
+    opened[6] = 0.0
+    assert cs.blend_mean(opened, closed_sub, 0.5, 0.5)[6] == 0.0
+    assert cs.blend_mean(mu_v, mu_sub, 0.5, 0.5)[6] == 1.0
+    assert cs.blend_mean(mu_v, mu_sub, 0.6, 0.4)[6] == pytest.approx(0.6)
 
 
 def test_samples_have_mean_mu_std_sigma_and_shape() -> None:
