@@ -1,0 +1,47 @@
+"""VLMPC's small decisions: the ablation registry, grasp hint, occluded sub-goal memory."""
+
+from __future__ import annotations
+
+from services.common.gateway_api import LocalizeResult
+from services.common.schemas import Box
+from services.planner.base import PLANNERS, make_planner
+from services.planner.settings import PlannerSettings
+from services.planner.vlmpc import VARIANTS, VLMPC, holding, label_colour, remember_sub_goal
+
+
+def test_every_ablation_is_a_registered_planner_with_its_variant() -> None:
+    assert set(VARIANTS) == {"vlmpc", "vlmpc-rs", "vlmpc-pd", "vlmpc-vs", "vlmpc-oracle"}
+    assert set(VARIANTS) <= set(PLANNERS)
+    for name, variant in VARIANTS.items():
+        p = make_planner(name, PlannerSettings())
+        assert isinstance(p, VLMPC) and p.name == name and p.variant == variant
+    rs = make_planner("vlmpc-rs", PlannerSettings()).sampling_config()  # type: ignore[attr-defined]
+    assert rs.gripper == "bernoulli" and not rs.include_mean
+
+
+def test_holding_needs_a_closed_gripper_kept_open_by_an_object() -> None:
+    assert holding(True, 0.02) and not holding(True, 0.0) and not holding(False, 0.04)
+
+
+def test_vocabulary_colours_by_class_or_synonym() -> None:
+    assert label_colour("gripper") == (230.0, 40.0, 230.0)
+    assert label_colour("Red Button") == label_colour("red_button") == (220.0, 35.0, 35.0)
+    assert label_colour("no such thing") is None
+
+
+def _loc(sub_goal: Box | None, name: str = "cube") -> LocalizeResult:
+    ee = Box(x1=1, y1=1, x2=5, y2=5, label="gripper")
+    return LocalizeResult(
+        end_effector=ee, sub_goal=sub_goal, sub_goal_name=name, subtask_index=0, num_subtasks=2
+    )
+
+
+def test_an_occluded_sub_goal_keeps_its_last_box_for_the_same_name_only() -> None:
+    state: dict[str, object] = {}
+    cube = Box(x1=10, y1=10, x2=14, y2=14, label="cube")
+    loc, remembered = remember_sub_goal(_loc(cube), state)
+    assert loc.sub_goal == cube and not remembered
+    loc, remembered = remember_sub_goal(_loc(None), state)
+    assert remembered and loc.sub_goal == cube
+    loc, remembered = remember_sub_goal(_loc(None, name="bowl"), state)
+    assert not remembered and loc.sub_goal is None
