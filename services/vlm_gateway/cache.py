@@ -41,6 +41,15 @@ class Store(Protocol):
 
     async def ping(self) -> str | None: ...
 
+    async def try_lock(self, key: str, lease_s: float) -> bool | None:
+        """Claim the computation of ``key`` across replicas: True (ours), False (another
+        replica's), None (no shared lock here)."""
+        ...
+
+    async def unlock(self, key: str) -> None: ...
+
+    async def has_lock(self, key: str) -> bool: ...
+
     async def aclose(self) -> None: ...
 
 
@@ -72,6 +81,15 @@ class LRUStore:
 
     async def ping(self) -> str | None:
         return None
+
+    async def try_lock(self, key: str, lease_s: float) -> bool | None:
+        return None  # one process: the in-process single-flight is enough
+
+    async def unlock(self, key: str) -> None:
+        return None
+
+    async def has_lock(self, key: str) -> bool:
+        return False
 
     async def aclose(self) -> None:
         self._data.clear()
@@ -121,16 +139,44 @@ class RedisStore:
             return f"redis unreachable ({type(e).__name__}); serving uncached"
         return None
 
+    async def try_lock(self, key: str, lease_s: float) -> bool | None:
+        try:
+            got = await self._redis.set(
+                f"{key}:lock", b"1", nx=True, px=max(1, int(lease_s * 1000))
+            )
+        except (RedisError, OSError) as e:
+            self._failed("lock", e)
+            return None
+        return bool(got)
+
+    async def unlock(self, key: str) -> None:
+        try:
+            await self._redis.delete(f"{key}:lock")
+        except (RedisError, OSError) as e:
+            self._failed("unlock", e)
+
+    async def has_lock(self, key: str) -> bool:
+        try:
+            return bool(await self._redis.exists(f"{key}:lock"))
+        except (RedisError, OSError) as e:
+            self._failed("lock", e)
+            return False
+
     async def aclose(self) -> None:
         await self._redis.aclose()
 
 
 class SingleFlightCache:
-    """Cache lookups plus single-flight: concurrent identical misses share one computation."""
+    """Cache lookups plus single-flight: concurrent identical misses share one computation —
+    in this process through a shared future, across replicas through a Redis lock."""
 
-    def __init__(self, store: Store, ttl_s: float) -> None:
+    def __init__(
+        self, store: Store, ttl_s: float, lease_s: float = 120.0, poll_s: float = 0.02
+    ) -> None:
         self.store = store
         self.ttl_s = ttl_s
+        self.lease_s = lease_s
+        self.poll_s = poll_s
         self._inflight: dict[str, asyncio.Future[bytes]] = {}
 
     async def get_or_compute(
@@ -150,11 +196,17 @@ class SingleFlightCache:
             if shared is not None:
                 return await asyncio.shield(shared), True
         if not read:
-            return await self._compute_and_store(key, compute, write), False
+            return await self._compute_and_store(key, compute, write, unlock=False), False
         future: asyncio.Future[bytes] = asyncio.get_running_loop().create_future()
         self._inflight[key] = future
         try:
-            value = await self._compute_and_store(key, compute, write)
+            claim = await self.store.try_lock(key, self.lease_s) if write else None
+            if claim is False:  # another replica is computing it: wait for its answer
+                other = await self._wait_for_other_replica(key)
+                if other is not None:
+                    future.set_result(other)
+                    return other, True
+            value = await self._compute_and_store(key, compute, write, unlock=claim is True)
         except asyncio.CancelledError:
             future.cancel()
             raise
@@ -168,10 +220,30 @@ class SingleFlightCache:
         finally:
             self._inflight.pop(key, None)
 
+    async def _wait_for_other_replica(self, key: str) -> bytes | None:
+        """The answer another replica is computing (None: it failed, compute here)."""
+        deadline = time.monotonic() + self.lease_s
+        while time.monotonic() < deadline:
+            await asyncio.sleep(self.poll_s)
+            value = await self.store.get(key)
+            if value is not None:
+                return value
+            if not await self.store.has_lock(key):  # it failed or did not store: our turn
+                return await self.store.get(key)
+        return None
+
     async def _compute_and_store(
-        self, key: str, compute: Callable[[], Awaitable[tuple[bytes, bool]]], write: bool
+        self,
+        key: str,
+        compute: Callable[[], Awaitable[tuple[bytes, bool]]],
+        write: bool,
+        unlock: bool,
     ) -> bytes:
-        value, cacheable = await compute()
-        if write and cacheable:
-            await self.store.set(key, value, self.ttl_s)
+        try:
+            value, cacheable = await compute()
+            if write and cacheable:
+                await self.store.set(key, value, self.ttl_s)
+        finally:
+            if unlock:
+                await self.store.unlock(key)
         return value

@@ -59,7 +59,9 @@ class Gateway:
     def __init__(self, settings: GatewaySettings, store: Store, metrics: ServiceMetrics) -> None:
         self.settings = settings
         self.store = store
-        self.cache = SingleFlightCache(store, settings.cache_ttl_s)
+        # a replica waits for another's answer at most as long as that one may take upstream
+        lease_s = min(300.0, settings.upstream_timeout_s * (settings.upstream_retries + 1))
+        self.cache = SingleFlightCache(store, settings.cache_ttl_s, lease_s=lease_s)
         self.metrics = GatewayMetrics(metrics)
         self.vocab = Vocabulary.load(settings.vocabulary_path)
         self.rules = RuleParams()

@@ -136,6 +136,23 @@ async def test_twenty_concurrent_identical_calls_make_one_upstream_call(
     assert len({r.text.split('"cache"')[0] for r in rs}) == 1  # everyone got the same answer
 
 
+@needs_redis
+async def test_two_replicas_sharing_redis_make_one_upstream_call(
+    fake: tuple[FakeOpenAI, str], namespace: str
+) -> None:
+    f, url = fake
+    slow = answer_for
+    f.default = lambda body: Reply(body=slow(body).body, delay_s=0.3)
+    s = _settings(url, namespace)
+    async with gateway(s, REDIS_URL) as (_, a), gateway(s, REDIS_URL) as (_, b):
+        calls = [c.post("/v1/direction", json=request(IMAGE)) for c in (a, b) * 5]
+        rs = await asyncio.gather(*calls)
+    assert all(r.status_code == 200 for r in rs) and f.calls == 1
+    assert [r.json()["cache"] for r in rs].count("miss") == 1
+    keys = [k.decode() for k in redis.Redis.from_url(REDIS_URL).scan_iter(f"{namespace}:*")]
+    assert len(keys) == 1 and not keys[0].endswith(":lock")  # the lock was released
+
+
 @contextlib.asynccontextmanager
 async def throwaway_redis() -> AsyncIterator[tuple[str, subprocess.Popen[bytes]]]:
     port = free_port()
