@@ -28,6 +28,7 @@ class LocalStack:
     clients: Clients
     sim: SimClient
     gateway: GatewayClient
+    sim_app: FastAPI
 
 
 @pytest.fixture
@@ -48,4 +49,6 @@ async def local_stack(tmp_path: Path) -> AsyncIterator[LocalStack]:
         planner = await stack.enter_async_context(
             PlannerClient("http://planner", transport=httpx.ASGITransport(app))
         )
-        yield LocalStack(app=app, planner=planner, clients=clients, sim=sim, gateway=gw)
+        yield LocalStack(
+            app=app, planner=planner, clients=clients, sim=sim, gateway=gw, sim_app=sim_app
+        )

@@ -5,12 +5,14 @@ from __future__ import annotations
 import asyncio
 from collections.abc import AsyncIterator
 
+import httpx
 import imageio.v3 as iio
 import numpy as np
 import pytest
 
 from services.common.gateway_api import GatewayClient
 from services.common.planner_api import EpisodeCreate, PlannerError, PlanRequest
+from services.common.sim_api import SimClient
 from tests.planner.conftest import LocalStack
 
 SMALL = {"num_samples": 8, "horizon": 2}
@@ -127,3 +129,40 @@ async def test_plan_is_stateless_and_validates(local_stack: LocalStack) -> None:
         with pytest.raises(PlannerError) as e:
             await pc.plan(no_goal)
         assert e.value.status == 422
+
+
+class LoseStepAnswers(httpx.AsyncBaseTransport):
+    """Passes every request to the real sim, but drops the answer to ``/step`` after the sim
+    applied it — the worst case for consistency: the action happened, the planner cannot know."""
+
+    def __init__(self, inner: httpx.AsyncBaseTransport) -> None:
+        self.inner = inner
+
+    async def handle_async_request(self, request: httpx.Request) -> httpx.Response:
+        response = await self.inner.handle_async_request(request)
+        if request.url.path.endswith("/step"):
+            await response.aread()
+            raise httpx.ReadTimeout("answer lost", request=request)
+        return response
+
+
+async def test_a_lost_sim_answer_is_undone_so_the_step_can_be_retried(
+    local_stack: LocalStack,
+) -> None:
+    pc, clients = local_stack.planner, local_stack.clients
+    ep = await pc.create_episode(_episode())
+    before = await local_stack.sim.observation(ep.env_id)
+    good = clients.sim
+    lossy_transport = LoseStepAnswers(httpx.ASGITransport(local_stack.sim_app))
+    async with SimClient("http://sim", retries=0, transport=lossy_transport) as lossy:
+        clients.sim = lossy
+        with pytest.raises(PlannerError) as e:
+            await pc.step(ep.id)
+        assert e.value.status == 504 and e.value.body["dependency"] == "sim"
+    clients.sim = good
+    after = await local_stack.sim.observation(ep.env_id)
+    assert after.step == before.step == 0  # the applied action was rolled back
+    assert np.allclose(after.ee_pose.position_m, before.ee_pose.position_m, atol=1e-4)
+    assert (await pc.status(ep.id)).steps == 0
+    ok = await pc.step(ep.id)
+    assert ok.step == 1 and (await local_stack.sim.status(ep.env_id)).step == 1
