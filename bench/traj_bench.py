@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import os
 import statistics
 import time
 from collections.abc import AsyncIterator
@@ -62,7 +63,11 @@ def timing_bench(repeats: int, j: int, n_t: int, voxels: int) -> None:
             f"  {key:<14} p50 {np.percentile(a, 50):7.2f} ms   p95 {np.percentile(a, 95):7.2f} ms"
         )
     search = np.asarray(rows["sampling_ms"]) + np.asarray(rows["cost_ms"])
-    print(f"  {'sample+cost':<14} p50 {np.percentile(search, 50):7.2f} ms   (map reused)")
+    print(
+        f"  {'sample+cost':<14} min {search.min():7.2f} ms   p50 {np.percentile(search, 50):7.2f} ms"
+        "   (the search alone, map given)"
+    )
+    print(f"  machine load average (1 min) during the run: {os.getloadavg()[0]:.2f}")
 
 
 @asynccontextmanager
@@ -154,7 +159,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--tasks", nargs="*", default=list(TASKS))
     ap.add_argument("--attraction", choices=["gaussian", "linear"], default=None)
     ap.add_argument("--size", type=int, default=128, help="camera image side, pixels")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads (the planner's default)")
     args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
     timing_bench(args.repeats, args.j, args.n_t, args.voxels)
     if args.episodes > 0:
         cfg = TrajConfig(trace_picture=False)

@@ -61,6 +61,27 @@ class Scene:
     workspace_hi: np.ndarray  # (3,)
 
 
+@dataclass(frozen=True)
+class Separable:
+    """``Σ_k w_k · px_k(x) · py_k(y) · pz_k(z)``: K rank-one terms over the grid's axes."""
+
+    w: torch.Tensor  # (K,)
+    px: torch.Tensor  # (K, n)
+    py: torch.Tensor
+    pz: torch.Tensor
+
+    def dense(self) -> torch.Tensor:
+        """One (n, K) @ (K, n²) product: no (K, n, n, n) intermediate."""
+        k, n = self.px.shape
+        yz = (self.py[:, :, None] * self.pz[:, None, :]).reshape(k, n * n)
+        return ((self.w[:, None] * self.px).T @ yz).reshape(n, n, n)
+
+    @staticmethod
+    def cat(terms: list[Separable]) -> Separable:
+        fields = ("w", "px", "py", "pz")
+        return Separable(*(torch.cat([getattr(t, f) for t in terms]) for f in fields))
+
+
 def _box_profile(
     axis: torch.Tensor, lo: torch.Tensor, hi: torch.Tensor, sigma: float
 ) -> torch.Tensor:
@@ -69,13 +90,11 @@ def _box_profile(
     return torch.exp(-(d**2) / (2 * sigma**2))
 
 
-def gaussian_attraction(grid: VoxelGrid, goal: torch.Tensor, cfg: TrajConfig) -> torch.Tensor:
+def gaussian_attraction(grid: VoxelGrid, goal: torch.Tensor, cfg: TrajConfig) -> Separable:
     """−exp(−‖x − s‖² / 2σ_s²): the paper's sub-goal term, separable per axis."""
-    gx, gy, gz = (
-        torch.exp(-((a - g) ** 2) / (2 * cfg.sigma_s_m**2))
-        for a, g in zip(grid.axes(), goal, strict=True)
-    )
-    return -(gx[:, None, None] * gy[None, :, None] * gz[None, None, :])
+    px, py, pz = (_box_profile(a, g[None], g[None], cfg.sigma_s_m) for a, g in
+                  zip(grid.axes(), goal, strict=True))  # fmt: skip
+    return Separable(torch.tensor([-1.0]), px, py, pz)
 
 
 def linear_attraction(grid: VoxelGrid, goal: torch.Tensor, cfg: TrajConfig) -> torch.Tensor:
@@ -91,48 +110,52 @@ def linear_attraction(grid: VoxelGrid, goal: torch.Tensor, cfg: TrajConfig) -> t
     return v0 + (v1 - v0) * d2.sqrt() / d_max
 
 
-ATTRACTIONS: dict[str, Callable[[VoxelGrid, torch.Tensor, TrajConfig], torch.Tensor]] = {
-    "gaussian": gaussian_attraction,
-    "linear": linear_attraction,
-}
+ATTRACTIONS: dict[str, Callable[[VoxelGrid, torch.Tensor, TrajConfig], Separable | torch.Tensor]]
+ATTRACTIONS = {"gaussian": gaussian_attraction, "linear": linear_attraction}
 
 
-def interference_term(grid: VoxelGrid, scene: Scene, cfg: TrajConfig) -> torch.Tensor:
-    """Σ_j w · exp(−dist(x, I_j)² / 2σ_I²) over the objects' extents: (n, n, n)."""
-    n = grid.n
-    if len(scene.obstacles_lo) == 0 or cfg.interference_weight == 0:
-        return torch.zeros(n, n, n)
-    lo = torch.as_tensor(scene.obstacles_lo, dtype=torch.float32)
-    hi = torch.as_tensor(scene.obstacles_hi, dtype=torch.float32)
+def interference_term(grid: VoxelGrid, scene: Scene, cfg: TrajConfig) -> Separable:
+    """Σ_j w · exp(−dist(x, I_j)² / 2σ_I²) over the objects' extents (separable per axis)."""
+    lo = torch.as_tensor(scene.obstacles_lo, dtype=torch.float32).reshape(-1, 3)
+    hi = torch.as_tensor(scene.obstacles_hi, dtype=torch.float32).reshape(-1, 3)
     px, py, pz = (
         _box_profile(a, lo[:, i], hi[:, i], cfg.sigma_i_m) for i, a in enumerate(grid.axes())
     )
-    return cfg.interference_weight * torch.einsum("ka,kb,kc->abc", px, py, pz)
+    return Separable(torch.full((len(lo),), cfg.interference_weight), px, py, pz)
 
 
-def forbidden_mask(grid: VoxelGrid, scene: Scene, cfg: TrajConfig) -> torch.Tensor:
-    """True under the table (+ clearance) and outside the workspace: (n, n, n) bool.
+def forbidden_slices(grid: VoxelGrid, scene: Scene, cfg: TrajConfig) -> list[torch.Tensor]:
+    """Per axis, the voxel slices under the table (+ clearance) or outside the workspace.
 
     A voxel is forbidden when its centre lies more than one voxel beyond a bound, so that
     trilinear lookups inside the bounds never blend in a forbidden neighbour (a sweep along the
     table at 1 cm must not pay for the table under it); points beyond it pay in proportion.
     """
-    ax, ay, az = grid.axes()
     d = grid.voxel_m
-    lo = torch.as_tensor(scene.workspace_lo, dtype=torch.float32)
+    lo = torch.as_tensor(scene.workspace_lo, dtype=torch.float32).clone()
     hi = torch.as_tensor(scene.workspace_hi, dtype=torch.float32)
-    floor = max(float(lo[2]), scene.table_z + cfg.table_clearance_m)
-    out_x = (ax < lo[0] - d[0]) | (ax > hi[0] + d[0])
-    out_y = (ay < lo[1] - d[1]) | (ay > hi[1] + d[1])
-    out_z = (az < floor - d[2]) | (az > hi[2] + d[2])
-    return out_x[:, None, None] | out_y[None, :, None] | out_z[None, None, :]
+    lo[2] = max(float(lo[2]), scene.table_z + cfg.table_clearance_m)
+    return [(a < lo[i] - d[i]) | (a > hi[i] + d[i]) for i, a in enumerate(grid.axes())]
+
+
+def forbidden_mask(grid: VoxelGrid, scene: Scene, cfg: TrajConfig) -> torch.Tensor:
+    """True where V is ``forbidden_value``: (n, n, n) bool."""
+    fx, fy, fz = forbidden_slices(grid, scene, cfg)
+    return fx[:, None, None] | fy[None, :, None] | fz[None, None, :]
 
 
 def value_map(grid: VoxelGrid, scene: Scene, cfg: TrajConfig) -> torch.Tensor:
     """The voxel value map V: (n, n, n), indexed [ix, iy, iz]."""
     goal = torch.as_tensor(scene.goal, dtype=torch.float32)
-    v = ATTRACTIONS[cfg.attraction](grid, goal, cfg) + interference_term(grid, scene, cfg)
-    return torch.where(forbidden_mask(grid, scene, cfg), torch.tensor(cfg.forbidden_value), v)
+    att = ATTRACTIONS[cfg.attraction](grid, goal, cfg)
+    obstacles = interference_term(grid, scene, cfg)
+    if isinstance(att, Separable):  # sub-goal and obstacles in one product
+        v = Separable.cat([att, obstacles]).dense()
+    else:
+        v = att + obstacles.dense() if len(obstacles.w) else att
+    fx, fy, fz = forbidden_slices(grid, scene, cfg)
+    v[fx], v[:, fy], v[:, :, fz] = cfg.forbidden_value, cfg.forbidden_value, cfg.forbidden_value
+    return v
 
 
 def sample_map(
