@@ -15,7 +15,7 @@ import time
 import numpy as np
 import pybullet as pb
 
-from services.sim.core import make_env
+from services.sim.core import SimEnv, make_env
 
 
 def pct(xs: list[float], q: float) -> float:
@@ -24,6 +24,37 @@ def pct(xs: list[float], q: float) -> float:
 
 def row(name: str, xs: list[float]) -> None:
     print(f"  {name:<40} p50 {pct(xs, 50):6.2f} ms  p95 {pct(xs, 95):6.2f} ms")
+
+
+def ik_accuracy(env: SimEnv, rng: np.random.Generator, n: int = 100) -> None:
+    """IK checked by forward kinematics (joints set to the solution), and tracking after a step."""
+    c, uid, lim = env.world.client, env.robot.uid, env.limits
+    sid = env.snapshot()
+    down = np.diag([1.0, -1.0, -1.0])
+    near, far, track = [], [], []
+    for _ in range(n):
+        env.restore(sid)
+        d = rng.uniform(-1, 1, 3) * lim.max_step_m / np.sqrt(3)
+        target = env.robot.state.target_pos + d
+        for j, q in enumerate(env.robot.ik(target, down)):  # one call, as in a step
+            c.resetJointState(uid, j, q)
+        near.append(float(np.linalg.norm(env.robot.ee_position() - target)))
+        env.restore(sid)
+        env.act(np.array([*d, 0, 0, 0, 0]))  # the same through the motors and physics
+        track.append(float(np.linalg.norm(env.ee_position() - target)))
+        far_target = rng.uniform(lim.workspace_min_m, lim.workspace_max_m)
+        if np.hypot(*far_target[:2]) > lim.max_reach_m:  # the sim clips such targets
+            far_target[:2] *= lim.max_reach_m / np.hypot(*far_target[:2])
+        env.robot.teleport(far_target, down, grip_closed=False)  # 4 IK passes
+        far.append(float(np.linalg.norm(env.robot.ee_position() - far_target)))
+    env.restore(sid)
+    for name, xs in (
+        ("IK by FK, target <= 5 cm away (1 call)", near),
+        ("IK by FK, anywhere in the workspace (4 calls)", far),
+        ("tracking after one step (motors + physics)", track),
+    ):
+        mm = np.asarray(xs) * 1000
+        print(f"  {name:<48} median {np.median(mm):7.3f} mm  p95 {np.percentile(mm, 95):7.3f} mm")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -85,6 +116,7 @@ def main(argv: list[str] | None = None) -> int:
         stock_render.append(time.perf_counter() - t0)
     stock.close()
     row("render with the stock Panda meshes", stock_render)
+    ik_accuracy(env, rng)
     n, t = (int(v) for v in args.rollout.split("x"))
     actions = np.stack([np.stack([random_action() for _ in range(t)]) for _ in range(n)])
     r = args.rollout_size

@@ -31,6 +31,9 @@ class ActionLimits(Strict):
     max_tilt_rad: float = Field(description="largest angle between the tool axis and straight down")
     workspace_min_m: Vec3 = Field(description="end-effector box, lower corner, world frame")
     workspace_max_m: Vec3 = Field(description="end-effector box, upper corner, world frame")
+    max_reach_m: float = Field(
+        default=0.78, description="largest horizontal distance of the end effector from the base"
+    )
     gripper_threshold: float = Field(default=0.5, description="g >= this closes the gripper")
     control_hz: float = Field(description="actions per simulated second")
 

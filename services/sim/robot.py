@@ -33,7 +33,8 @@ class Limits:
     max_rot_rad: float = 0.25
     max_tilt_rad: float = 0.8  # tool axis vs straight down: beyond this IK loses the table
     workspace_min_m: tuple[float, float, float] = (0.25, -0.45, 0.005)
-    workspace_max_m: tuple[float, float, float] = (0.85, 0.45, 0.45)
+    workspace_max_m: tuple[float, float, float] = (0.85, 0.45, 0.4)
+    max_reach_m: float = 0.78  # horizontal distance from the base axis the tool-down arm reaches
 
 
 @dataclass
@@ -111,8 +112,9 @@ class Panda:
         urdf = low_poly_panda_urdf() if low_poly else "franka_panda/panda.urdf"
         self.uid = world.load_urdf("panda", urdf, useFixedBase=True, basePosition=[0, 0, 0])
         info = [self.c.getJointInfo(self.uid, j) for j in ARM_JOINTS]
-        self._lower = [i[8] for i in info]
-        self._upper = [i[9] for i in info]
+        # null-space IK needs limits for every movable joint: the 7 arm joints + 2 fingers
+        self._lower = [i[8] for i in info] + [0.0, 0.0]
+        self._upper = [i[9] for i in info] + [FINGER_OPEN_M, FINGER_OPEN_M]
         self._ranges = [u - lo for lo, u in zip(self._lower, self._upper, strict=True)]
         for link in range(-1, self.c.getNumJoints(self.uid)):
             colour = gripper_rgb if link in HAND_LINKS else ARM_RGB
@@ -143,6 +145,9 @@ class Panda:
         return float(sum(self.c.getJointState(self.uid, j)[0] for j in FINGER_JOINTS))
 
     def ik(self, pos: np.ndarray, rot: np.ndarray) -> list[float]:
+        # null space pulls toward the rest pose, except the last wrist joint: yaw is its job
+        fingers = [self.c.getJointState(self.uid, j)[0] for j in FINGER_JOINTS]
+        rest = [*REST_JOINTS[:6], self.c.getJointState(self.uid, 6)[0], *fingers]
         q = self.c.calculateInverseKinematics(
             self.uid,
             EE_LINK,
@@ -151,7 +156,7 @@ class Panda:
             lowerLimits=self._lower,
             upperLimits=self._upper,
             jointRanges=self._ranges,
-            restPoses=list(REST_JOINTS),
+            restPoses=rest,
             maxNumIterations=100,
             residualThreshold=1e-5,
         )
@@ -185,6 +190,9 @@ class Panda:
         goal = base + d
         lo, hi = np.asarray(lim.workspace_min_m), np.asarray(lim.workspace_max_m)
         bounded = np.clip(goal, lo, hi)
+        reach = float(np.hypot(bounded[0], bounded[1]))
+        if reach > lim.max_reach_m:
+            bounded[:2] *= lim.max_reach_m / reach
         clipped["workspace"] = bool(np.any(np.abs(bounded - goal) > 1e-9))
         r = np.asarray(action[3:6], np.float64)
         rnorm = float(np.linalg.norm(r))
@@ -210,7 +218,7 @@ class Panda:
             pb.POSITION_CONTROL,
             targetPositions=q,
             forces=[87.0] * 4 + [12.0] * 3,
-            positionGains=[0.1] * 7,
+            positionGains=[0.2] * 7,
         )
         width = 0.0 if st.grip_closed else FINGER_OPEN_M
         self.c.setJointMotorControlArray(

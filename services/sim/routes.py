@@ -57,6 +57,7 @@ def action_limits(settings: SimSettings) -> ActionLimits:
         max_tilt_rad=lim.max_tilt_rad,
         workspace_min_m=list(lim.workspace_min_m),
         workspace_max_m=list(lim.workspace_max_m),
+        max_reach_m=lim.max_reach_m,
         control_hz=1.0 / (SUBSTEPS * TIME_STEP_S),
     )
 

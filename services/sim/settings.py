@@ -35,6 +35,7 @@ class SimSettings(ServiceSettings):
     max_tilt_rad: float = Field(default=_LIM.max_tilt_rad, gt=0.0)
     workspace_min_m: tuple[float, float, float] = _LIM.workspace_min_m
     workspace_max_m: tuple[float, float, float] = _LIM.workspace_max_m
+    max_reach_m: float = Field(default=_LIM.max_reach_m, gt=0.0)
 
     def camera(self) -> CameraConfig:
         return CameraConfig(
@@ -48,4 +49,5 @@ class SimSettings(ServiceSettings):
             max_tilt_rad=self.max_tilt_rad,
             workspace_min_m=self.workspace_min_m,
             workspace_max_m=self.workspace_max_m,
+            max_reach_m=self.max_reach_m,
         )

@@ -203,3 +203,25 @@ def test_interference_and_failure_are_detected() -> None:
             break
     assert info["truncated"] is True and info["success"] is False
     env.close()
+
+
+def test_rotation_is_an_axis_angle_delta_in_the_world_frame() -> None:
+    env = make_env("push_button", 0, SIZE)
+
+    def tool_rot() -> np.ndarray:
+        q = env.robot.ee_quat()
+        return np.asarray(env.world.client.getMatrixFromQuaternion(q)).reshape(3, 3)
+
+    r0 = tool_rot()
+    for _ in range(2):
+        env.act(np.array([0, 0, 0, 0, 0, 0.2, 0]))
+    rel = tool_rot() @ r0.T  # world-frame rotation applied
+    yaw = np.arctan2(rel[1, 0], rel[0, 0])
+    assert yaw == pytest.approx(0.4, abs=0.01)
+    assert abs(rel[2, 2] - 1.0) < 1e-3  # about z only: the tool still points down
+    for _ in range(6):  # tipping the tool past max_tilt_rad is refused
+        _, _, info = env.act(np.array([0.2, 0, 0, 0.25, 0, 0, 0]))
+    assert info["clipped"]["tilt"] is True
+    tilt = np.arccos(np.clip(-tool_rot()[2, 2], -1, 1))
+    assert tilt <= Limits().max_tilt_rad + 0.01
+    env.close()
