@@ -60,12 +60,13 @@ def timing_bench(repeats: int, j: int, n_t: int, voxels: int) -> None:
     for key, vals in rows.items():
         a = np.asarray(vals)
         print(
-            f"  {key:<14} p50 {np.percentile(a, 50):7.2f} ms   p95 {np.percentile(a, 95):7.2f} ms"
+            f"  {key:<14} min {a.min():7.2f} ms   p50 {np.percentile(a, 50):7.2f} ms   "
+            f"p95 {np.percentile(a, 95):7.2f} ms"
         )
     search = np.asarray(rows["sampling_ms"]) + np.asarray(rows["cost_ms"])
     print(
-        f"  {'sample+cost':<14} min {search.min():7.2f} ms   p50 {np.percentile(search, 50):7.2f} ms"
-        "   (the search alone, map given)"
+        f"  {'sample+cost':<14} min {search.min():7.2f} ms   "
+        f"p50 {np.percentile(search, 50):7.2f} ms   (the search alone, map given)"
     )
     print(f"  machine load average (1 min) during the run: {os.getloadavg()[0]:.2f}")
 
