@@ -4,12 +4,12 @@ The paper uses SiamRPN, a trained network we cannot download. Two trackers, chos
 (``TRACKERS``), both initialised by the boxes φC found on O_t and both vectorised over every
 predicted frame at once (no Python loop over frames):
 
-* ``colour`` (default, ~1 ms per box at N·T = 320 frames of 64²): the object's flat colour — the
+* ``colour`` (default; a few ms per box for N·T = 320 frames of 64²): the object's flat colour — the
   scene vocabulary's colour for its label, the gripper's magenta fiducial above all, else the
   median colour of the box centre on O_t — is back-projected into every frame and the box follows
   the shift of the colour-weighted centroid (one mean-shift step, as in CamShift);
-* ``ncc``: normalised cross-correlation of the box's template from O_t (one ``conv2d`` over the
-  N·T frames per box), plus the colour prior; for textured objects, ~10× slower.
+* ``ncc``: normalised cross-correlation of the box's template from O_t (one FFT product over the
+  N·T frames per box), plus the colour prior; for textured objects.
 
 Frames of one rollout are not tracked one after another: the search at step τ is limited to a
 disc around the box's position on O_t whose radius grows with τ (``window_px +
@@ -41,13 +41,6 @@ class TrackerConfig:
     colour_weight: float = 0.5
     max_template_px: int = 12
     stride: int = 1  # colour tracker: use every stride-th pixel (4× less work at 2)
-
-
-def colour_map(frames: torch.Tensor, rgb: Colour) -> torch.Tensor:
-    """[B, 3, H, W] in [0, 1] → [B, 1, H, W] closeness of each pixel to ``rgb`` (0-255)."""
-    target = torch.tensor(rgb, dtype=torch.float32).view(1, 3, 1, 1) / 255.0
-    d2 = (frames - target).pow(2).sum(dim=1, keepdim=True) * (255.0 / COLOUR_SIGMA) ** 2
-    return torch.exp(-0.5 * d2)
 
 
 def box_colours(
@@ -146,18 +139,30 @@ def _template_slice(box: torch.Tensor, size: int, limit: int, max_px: int) -> tu
     return start, start + want
 
 
+def _window_sums(integral: torch.Tensor, th: int, tw: int) -> torch.Tensor:
+    """Sums over every th×tw window from an integral image [B, H+1, W+1] → [B, H-th+1, W-tw+1]."""
+    i = integral
+    return i[:, th:, tw:] - i[:, :-th, tw:] - i[:, th:, :-tw] + i[:, :-th, :-tw]
+
+
+def _integral(x: torch.Tensor) -> torch.Tensor:
+    """[B, H, W] → [B, H+1, W+1] with a zero first row and column (float64: no cancellation)."""
+    return F.pad(x.to(torch.float64).cumsum(1).cumsum(2), (1, 0, 1, 0))
+
+
 def track_ncc(
     first: torch.Tensor,
     frames: torch.Tensor,
     boxes: torch.Tensor,
-    colours: list[tuple[float, float, float] | None] | None = None,
+    colours: list[Colour | None] | None = None,
     cfg: TrackerConfig | None = None,
 ) -> torch.Tensor:
     """Template matching by NCC (+ colour prior): boxes [K, 4] on O_t → [K, N, T, 4].
 
-    ``first`` is O_t [H, W, 3] and ``frames`` the predictions [N, T, H, W, 3], both uint8 at the
-    same resolution; ``boxes`` are ``[x1, y1, x2, y2]`` in its pixels. A tracked box is the
-    original box translated by the best match of its (centre-cropped) template.
+    The correlation of every frame with a template is one product in the Fourier domain (the
+    frames' FFT is shared by all boxes); window means and energies come from integral images.
+    A tracked box is the original box translated by the best match of its centre-cropped
+    template inside the step's search disc.
     """
     cfg = cfg or TrackerConfig()
     n, t, h, w, _ = frames.shape
@@ -165,26 +170,30 @@ def track_ncc(
     colours = colours or [None] * k
     batch = frames.reshape(n * t, h, w, 3).permute(0, 3, 1, 2).to(torch.float32) / 255.0
     img0 = first.permute(2, 0, 1).to(torch.float32) / 255.0
-    sq = batch * batch
+    spectrum = torch.fft.rfft2(batch)  # [B, 3, H, W//2+1], shared by every box
+    s1_int = _integral(batch.sum(dim=1))
+    s2_int = _integral((batch * batch).sum(dim=1))
+    known = [(i, c) for i, c in enumerate(colours) if c is not None and cfg.colour_weight > 0]
+    colour_int = {}
+    if known:
+        back = _backproject(frames.reshape(n * t, h, w, 3), torch.tensor([c for _, c in known]))
+        colour_int = {i: _integral(back[..., j]) for j, (i, _) in enumerate(known)}
     out = boxes.to(torch.float32)[:, None, None, :].expand(k, n, t, 4).clone()
-    steps = torch.arange(1, t + 1, dtype=torch.float32)
-    radius = cfg.window_px + cfg.max_px_per_step * steps  # [T]
+    radius = cfg.window_px + cfg.max_px_per_step * torch.arange(1, t + 1, dtype=torch.float32)
     for i in range(k):  # a handful of boxes; every frame of the batch is matched at once
         x0, x1 = _template_slice(boxes[i, [0, 2]], w, w, cfg.max_template_px)
         y0, y1 = _template_slice(boxes[i, [1, 3]], h, h, cfg.max_template_px)
         th, tw = y1 - y0, x1 - x0
-        tmpl = img0[:, y0:y1, x0:x1]
-        tz = tmpl - tmpl.mean()
+        tz = img0[:, y0:y1, x0:x1] - img0[:, y0:y1, x0:x1].mean()
+        kernel = torch.fft.rfft2(F.pad(tz, (0, w - tw, 0, h - th)))
+        corr = torch.fft.irfft2((spectrum * kernel.conj()).sum(dim=1), s=(h, w))
+        num = corr[:, : h - th + 1, : w - tw + 1]  # valid (non-wrapping) positions
         count = float(tz.numel())
-        ones = torch.ones((1, 3, th, tw))
-        num = F.conv2d(batch, tz[None])
-        s1 = F.conv2d(batch, ones)
-        s2 = F.conv2d(sq, ones)
-        var = (s2 - s1 * s1 / count).clamp(min=1e-6)
+        s1 = _window_sums(s1_int, th, tw)
+        var = (_window_sums(s2_int, th, tw) - s1 * s1 / count).clamp(min=1e-6).to(torch.float32)
         score = num / (var.sqrt() * tz.norm() + 1e-6)  # NCC in [-1, 1]
-        rgb = colours[i]
-        if rgb is not None and cfg.colour_weight > 0:
-            frac = F.avg_pool2d(colour_map(batch, rgb), (th, tw), stride=1)
+        if i in colour_int:
+            frac = _window_sums(colour_int[i], th, tw).to(torch.float32) / (th * tw)
             score = score + cfg.colour_weight * frac
         score = score.view(n, t, h - th + 1, w - tw + 1)
         # displacement of every candidate top-left corner from the template's own corner
@@ -194,12 +203,8 @@ def track_ncc(
         inside = dist[None] <= radius[:, None, None]  # [T, H', W']
         score = torch.where(inside[None], score - TIE_BREAK * dist, torch.tensor(-torch.inf))
         best = score.flatten(start_dim=2).argmax(dim=2)  # [N, T]
-        shift_y = dy[best // (w - tw + 1)]
-        shift_x = dx[best % (w - tw + 1)]
-        out[i, ..., 0] += shift_x
-        out[i, ..., 2] += shift_x
-        out[i, ..., 1] += shift_y
-        out[i, ..., 3] += shift_y
+        shift = torch.stack([dx[best % (w - tw + 1)], dy[best // (w - tw + 1)]], dim=-1)
+        out[i] += torch.cat([shift, shift], dim=-1)
     return out
 
 
