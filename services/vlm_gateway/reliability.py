@@ -96,7 +96,7 @@ def classify_exception(e: Exception, service: str) -> UpstreamError:
         return UpstreamError(
             "connect", f"{service}: cannot reach upstream ({type(e).__name__})", 502, True
         )
-    raise e
+    return UpstreamError("server", f"{service}: unusable upstream answer ({type(e).__name__})")
 
 
 @dataclass

@@ -111,6 +111,29 @@ async def test_dinox_submits_polls_and_returns_pixel_boxes() -> None:
     assert list(dino.polls.values()) == [4]
 
 
+async def test_garbage_boxes_are_dropped_not_500() -> None:
+    junk = (
+        '[{"bbox_2d": ["a", 1, 2, 3], "label": "x"}, {"bbox_2d": [1, 2]}, "nope",'
+        ' {"bbox_2d": [NaN, 1, 2, 3]}]'
+    )
+    fake = FakeOpenAI(lambda body: Reply(body=completion(junk)))
+    objects = [
+        {"category": "cube", "score": "high", "bbox": [1, 2, 3, 4]},
+        "junk",
+        {"category": "cube", "score": 0.9, "bbox": None},
+    ]
+    dino = FakeDinoX(objects, polls_before_done=0)  # type: ignore[arg-type]
+    with serve(fake.app) as url, serve(dino.app) as durl:
+        s = GatewaySettings(backend="qwen", qwen_base_url=f"{url}/v1", dinox_base_url=durl,
+                            dinox_key_env="VLMGW_TEST_DINOX", dinox_poll_s=0.01)  # fmt: skip
+        async with gateway(s) as (_, client):
+            r = await client.post("/v1/detect", json=request(IMAGE, prompt="cube"))
+            assert r.status_code == 200 and r.json()["result"]["boxes"] == []
+            body = request(IMAGE, prompt="cube", backend="dinox")
+            r = await client.post("/v1/detect", json=body)
+            assert r.status_code == 200 and r.json()["result"]["boxes"] == []
+
+
 async def test_dinox_failed_task_deadline_and_missing_token(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:

@@ -7,6 +7,7 @@ A chain ``"a>b"`` lets reasoner ``a`` name the targets and locator ``b`` localis
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -89,6 +90,17 @@ class Backend(Protocol):
         ...
 
     async def aclose(self) -> None: ...
+
+
+def finite_numbers(values: Any, n: int = 4) -> list[float] | None:
+    """``values`` as ``n`` finite floats, or None (model and API output is untrusted)."""
+    if not isinstance(values, list | tuple) or len(values) != n:
+        return None
+    try:
+        out = [float(v) for v in values]
+    except (TypeError, ValueError):
+        return None
+    return out if all(math.isfinite(v) for v in out) else None
 
 
 BackendFactory = Callable[[Any], Backend]

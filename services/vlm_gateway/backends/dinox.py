@@ -16,7 +16,14 @@ import orjson
 
 from services.common.http import make_client
 from services.common.schemas import Box
-from services.vlm_gateway.backends.base import Answer, Detected, Located, Prepared, register
+from services.vlm_gateway.backends.base import (
+    Answer,
+    Detected,
+    Located,
+    Prepared,
+    finite_numbers,
+    register,
+)
 from services.vlm_gateway.backends.openai import _match_phrase, data_url
 from services.vlm_gateway.reliability import (
     CircuitBreaker,
@@ -124,14 +131,18 @@ class DinoXBackend:
             await asyncio.sleep(self.settings.dinox_poll_s)
         w, h = p.size
         found: dict[str, list[Detected]] = {ph: [] for ph in phrases}
-        objects = (status.get("result") or {}).get("objects") or []
-        for obj in objects:
-            ph = _match_phrase(str(obj.get("category", "")), phrases)
-            bbox = obj.get("bbox")
-            score = float(obj.get("score", 0.0))
-            if ph is None or not isinstance(bbox, list) or len(bbox) != 4 or score < threshold:
+        result = status.get("result")
+        objects = result.get("objects") if isinstance(result, dict) else None
+        for obj in objects if isinstance(objects, list) else []:
+            if not isinstance(obj, dict):
                 continue
-            x1, y1, x2, y2 = (float(v) for v in bbox)
+            ph = _match_phrase(str(obj.get("category", "")), phrases)
+            bbox = finite_numbers(obj.get("bbox"))
+            score_l = finite_numbers([obj.get("score", 0.0)], 1)
+            score = score_l[0] if score_l else -1.0
+            if ph is None or bbox is None or score < threshold:
+                continue
+            x1, y1, x2, y2 = bbox
             box = Box(
                 x1=min(max(x1, 0), w),
                 y1=min(max(y1, 0), h),

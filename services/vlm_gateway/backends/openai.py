@@ -11,7 +11,7 @@ import base64
 import logging
 import os
 import time
-from typing import Any
+from typing import Annotated, Any
 
 import httpx
 import orjson
@@ -37,10 +37,13 @@ from services.vlm_gateway.settings import GatewaySettings
 log = logging.getLogger(__name__)
 
 
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+
+
 class BoxOut(BaseModel):
     label: str = ""
-    bbox: list[float] = Field(min_length=4, max_length=4)
-    score: float = 1.0
+    bbox: list[Finite] = Field(min_length=4, max_length=4)
+    score: Finite = 1.0
 
 
 class LocalizeOut(BaseModel):

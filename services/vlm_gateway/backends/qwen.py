@@ -15,7 +15,13 @@ import re
 from collections.abc import Callable
 
 from services.common.schemas import Box
-from services.vlm_gateway.backends.base import Detected, Located, Prepared, register
+from services.vlm_gateway.backends.base import (
+    Detected,
+    Located,
+    Prepared,
+    finite_numbers,
+    register,
+)
 from services.vlm_gateway.backends.openai import BoxOut, OpenAIBackend
 from services.vlm_gateway.jsonparse import NoJSONError, extract_json
 from services.vlm_gateway.settings import GatewaySettings
@@ -84,8 +90,9 @@ def _json_boxes(text: str) -> Parsed:
     )
     out: Parsed = []
     for it in items:
-        if isinstance(it, dict) and isinstance(it.get("bbox_2d"), list) and len(it["bbox_2d"]) == 4:
-            out.append((str(it.get("label", "")), [float(v) for v in it["bbox_2d"]]))
+        bbox = finite_numbers(it.get("bbox_2d")) if isinstance(it, dict) else None
+        if bbox is not None:
+            out.append((str(it.get("label", "")), bbox))
     return out
 
 
