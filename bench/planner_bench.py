@@ -224,6 +224,11 @@ async def success_mode(
                 )
 
 
+def _terminate(*_: object) -> None:
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # a second TERM must not cut the clean-up short
+    sys.exit(143)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--mode", choices=["compute", "stack", "success"], default="compute")
@@ -238,7 +243,7 @@ def main() -> None:
     ap.add_argument("--task", default="push_button")
     args = ap.parse_args()
     # a terminated run still stops the services it started (Stack's __exit__ runs)
-    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
+    signal.signal(signal.SIGTERM, _terminate)
     if args.mode == "compute":
         compute_mode(args.n, args.t, args.repeat, args.task)
     elif args.mode == "stack":

@@ -22,7 +22,7 @@ class PlannerSettings(ServiceSettings):
     runs_dir: Path = Field(default=Path("runs"), description="episode outputs (trace, GIF)")
     default_method: str = "vlmpc"
     max_episodes: int = Field(default=64, ge=1, description="live episodes kept in memory")
-    max_steps: int = Field(default=40, ge=1, description="episode step limit unless given")
+    max_steps: int = Field(default=200, ge=1, description="cap on the task's own step limit")
     predictor_timeout_s: float = Field(default=60.0, gt=0, description="batched prediction")
     gateway_timeout_s: float = Field(default=30.0, gt=0)
     sim_timeout_s: float = Field(default=30.0, gt=0)
