@@ -10,6 +10,7 @@ PNG/npy encoding of the Observation) and the same without the encoding, a bare
 from __future__ import annotations
 
 import argparse
+import asyncio
 import time
 
 import numpy as np
@@ -55,6 +56,30 @@ def ik_accuracy(env: SimEnv, rng: np.random.Generator, n: int = 100) -> None:
     ):
         mm = np.asarray(xs) * 1000
         print(f"  {name:<48} median {np.median(mm):7.3f} mm  p95 {np.percentile(mm, 95):7.3f} mm")
+
+
+async def rest_latency(size: int, steps: int) -> tuple[list[float], float]:
+    """POST /envs/{id}/step through SimClient over in-process ASGI (no sockets), and a rollout."""
+    import httpx
+
+    from services.common.sim_api import SimClient
+    from services.sim.app import create_app
+
+    app = create_app()
+    async with SimClient("http://sim", transport=httpx.ASGITransport(app)) as sim:
+        env = await sim.create("put_in_bowl", seed=0, width=size, height=size)
+        times = []
+        for i in range(steps):
+            a = [0.01 * np.sin(i / 5), 0.01 * np.cos(i / 5), 0.0, 0, 0, 0, 0]
+            t0 = time.perf_counter()
+            await sim.step(env.env_id, a)
+            times.append(time.perf_counter() - t0)
+        actions = np.zeros((10, 10, 7), np.float32)
+        t0 = time.perf_counter()
+        await sim.rollout(env.env_id, actions, 64, 64)
+        fps = 100 / (time.perf_counter() - t0)
+        await sim.delete(env.env_id)
+    return times, fps
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -116,7 +141,9 @@ def main(argv: list[str] | None = None) -> int:
         stock_render.append(time.perf_counter() - t0)
     stock.close()
     row("render with the stock Panda meshes", stock_render)
-    ik_accuracy(env, rng)
+    fresh = make_env(args.task, 1, (s, s))  # from the home pose, not wherever the loop left it
+    ik_accuracy(fresh, rng)
+    fresh.close()
     n, t = (int(v) for v in args.rollout.split("x"))
     actions = np.stack([np.stack([random_action() for _ in range(t)]) for _ in range(n)])
     r = args.rollout_size
@@ -135,6 +162,9 @@ def main(argv: list[str] | None = None) -> int:
         f"(render alone {1000 / pct(bare, 50):.1f} frames/s)"
     )
     env.close()
+    rest, rest_fps = asyncio.run(rest_latency(s, min(args.steps, 50)))
+    row(f"REST step via SimClient ({s}x{s}, JSON+PNG)", rest)
+    print(f"  REST rollout 10x10 at 64x64 (npz in/out): {rest_fps:.1f} frames/s")
     return 0
 
 

@@ -225,3 +225,27 @@ def test_rotation_is_an_axis_angle_delta_in_the_world_frame() -> None:
     tilt = np.arccos(np.clip(-tool_rot()[2, 2], -1, 1))
     assert tilt <= Limits().max_tilt_rad + 0.01
     env.close()
+
+
+def _episode_digest(task: str, seed: int) -> str:
+    import hashlib
+
+    env = make_env(task, seed, SIZE)
+    h = hashlib.sha256()
+    for act in actions(seed, 4):
+        h.update(env.step(act).rgb.tobytes())
+    env.close()
+    return h.hexdigest()
+
+
+def test_images_are_identical_across_processes() -> None:
+    import subprocess
+    import sys
+
+    code = (
+        "from tests.sim.test_core import _episode_digest;print(_episode_digest('long_horizon', 12))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True
+    )
+    assert out.stdout.strip().splitlines()[-1] == _episode_digest("long_horizon", 12)
