@@ -107,8 +107,13 @@ class EpisodeStore:
 
     async def create(self, req: EpisodeCreate, clients: Clients) -> Episode:
         settings = episode_settings(self.settings, req.params)
-        planner = make_planner(req.method, settings)  # KeyError: unknown method
-        created = await call("sim", clients.sim.create(req.task, seed=req.seed))
+        make_planner(req.method, settings)  # KeyError (unknown method) before a sim env exists
+        try:
+            created = await call("sim", clients.sim.create(req.task, seed=req.seed))
+        except DependencyError as e:
+            if e.status == 502:  # the sim rejected the task or seed: the caller's mistake
+                raise ValueError(e.detail) from e
+            raise
         limits = created.limits
         settings = settings.model_copy(
             update={"max_step_m": limits.max_step_m, "max_rot_rad": limits.max_rot_rad}

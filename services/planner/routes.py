@@ -98,11 +98,10 @@ async def plan(req: PlanRequest, request: Request, clients: ClientsDep) -> PlanR
     prev = decode_png(req.previous_rgb, channels=3) if req.previous_rgb else rgb
     if prev.shape != rgb.shape:
         raise ProblemError(422, "previous_rgb must have the observation's size")
-    history = History.initial(rgb)
-    history.prev_rgb = prev
-    if req.past_actions:
-        past = np.stack([a.as_array() for a in req.past_actions])
-        history = History(prev_rgb=prev, past_actions=history.advanced(prev, past).past_actions)
+    past = np.zeros((2, 7), np.float32)  # a_{t-1}, a_t; missing ones are zeros
+    for i, a in enumerate(reversed(req.past_actions)):
+        past[1 - i] = a.as_array()
+    history = History(prev_rgb=prev, past_actions=past)
     ctx = EpisodeContext.from_observation(
         req.observation, req.task, clients, settings, seed=req.seed, history=history,
         env_id=req.env_id, state=dict(req.state),

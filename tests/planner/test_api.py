@@ -54,6 +54,9 @@ async def test_episode_steps_trace_warm_start_and_gif(local_stack: LocalStack) -
     status = await pc.status(ep.id)
     assert status.done and status.steps == 2
     with pytest.raises(PlannerError) as e:
+        await pc.create_episode(_episode(task="no_such_task"))
+    assert e.value.status == 422 and "no_such_task" in e.value.body["detail"]
+    with pytest.raises(PlannerError) as e:
         await pc.step(ep.id)
     assert e.value.status == 409
     await pc.delete(ep.id)
