@@ -128,9 +128,6 @@ async def create_env(
 @router.get("/envs/{env_id}")
 async def get_env(env_id: str, store: StoreDep) -> EnvStatus:
     """Task, seed, image size, step counter and the current success / progress flags."""
-    entry = store.get_or_none(env_id)
-    if entry is None:
-        raise ProblemError(404, f"no environment {env_id!r} (never created, or deleted)")
 
     def status(env: SimEnv) -> EnvStatus:
         info = env.info()

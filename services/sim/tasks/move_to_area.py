@@ -72,7 +72,8 @@ class MoveToArea(Task):
     def arrange_goal(self) -> None:
         g = self.goal_xy()
         self.world.set_pose("block", (*g, BLOCK_HALF_M))
-        self.robot.teleport(np.array([g[0] + 0.08, g[1], 0.09]), DOWN_ROT, grip_closed=True)
+        # retreat toward the robot and up, so the gripper does not hide the block from the camera
+        self.robot.teleport(np.array([g[0] - 0.12, g[1], 0.15]), DOWN_ROT, grip_closed=True)
 
     def expert_plan(self) -> list[Waypoint]:
         g = self.goal_xy()

@@ -77,7 +77,7 @@ class PushOffTable(Task):
     def arrange_goal(self) -> None:
         x = self.world.position("flat_block")[0]
         self.world.set_pose("flat_block", (x, self.side * 0.6, -0.59))
-        edge = np.array([x, self.side * (TABLE_Y_M[1] + 0.05), 0.09])
+        edge = np.array([x, self.side * (TABLE_Y_M[1] - 0.05), 0.1])  # near the edge, in view
         self.robot.teleport(edge, DOWN_ROT, grip_closed=True)
 
     def expert_plan(self) -> list[Waypoint]:
