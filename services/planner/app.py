@@ -84,6 +84,14 @@ def create_app(settings: PlannerSettings | None = None, clients: Clients | None 
         description=DESCRIPTION,
     )
     app.state.store = EpisodeStore(settings)
+    m = app.state.metrics
+    app.state.planner_metrics = {
+        "steps": m.counter("planner_steps", "episode steps taken", ["method", "status"]),
+        "plan_seconds": m.histogram(
+            "planner_plan_seconds", "planning time per step", ["method"],
+            buckets=(0.05, 0.1, 0.3, 1, 3, 10, 30),
+        ),
+    }  # fmt: skip
 
     @app.exception_handler(DependencyError)
     async def _dependency(request: Request, exc: DependencyError) -> JSONResponse:

@@ -132,12 +132,23 @@ async def create_episode(req: EpisodeCreate, store: StoreDep, clients: ClientsDe
     return _status(ep)
 
 
+@router.get("/episodes")
+async def list_episodes(store: StoreDep) -> list[EpisodeStatus]:
+    """Every episode held in memory, oldest first."""
+    return [_status(ep) for ep in store.episodes.values()]
+
+
 @router.post("/episodes/{episode_id}/step", responses=ERRORS)
-async def step_episode(episode_id: str, store: StoreDep, clients: ClientsDep) -> StepResult:
+async def step_episode(
+    episode_id: str, request: Request, store: StoreDep, clients: ClientsDep
+) -> StepResult:
     """One closed-loop MPC step: observe → plan → act; retry it after a 503/504."""
     ep = _episode(store, episode_id)
     actions, entry = await store.step(ep, clients)
     assert ep.last_timings is not None
+    metrics = request.app.state.planner_metrics
+    metrics["steps"].labels(ep.method, ep.status).inc()
+    metrics["plan_seconds"].labels(ep.method).observe(ep.last_timings.plan_ms / 1000.0)
     return StepResult(
         episode_id=ep.id,
         step=len(ep.steps),

@@ -53,6 +53,11 @@ async def test_episode_steps_trace_warm_start_and_gif(local_stack: LocalStack) -
     assert frames.shape[0] == 3 and frames.shape[1:] == (256, 256, 3)  # 2 steps + final frame
     status = await pc.status(ep.id)
     assert status.done and status.steps == 2
+    metrics = local_stack.app.state.metrics.registry
+    steps = metrics.get_sample_value(
+        "planner_steps_total", {"method": "vlmpc-oracle", "status": status.status}
+    )
+    assert steps == 1.0  # the final step; the first one was counted as "running"
     with pytest.raises(PlannerError) as e:
         await pc.create_episode(_episode(task="no_such_task"))
     assert e.value.status == 422 and "no_such_task" in e.value.body["detail"]
