@@ -126,7 +126,7 @@ def _boxes(gt: dict[str, Any], scale: float) -> torch.Tensor:
     return torch.tensor(out[:4])
 
 
-async def stack_mode(steps: int, task: str, n: int, t: int) -> None:
+async def stack_mode(steps: int, task: str, n: int, t: int, method: str) -> None:
     from services.common.planner_api import EpisodeCreate, PlannerClient
     from services.launcher import Stack
 
@@ -137,7 +137,7 @@ async def stack_mode(steps: int, task: str, n: int, t: int) -> None:
             ep = await pc.create_episode(
                 EpisodeCreate(
                     task=task,
-                    method="vlmpc",
+                    method=method,
                     seed=0,
                     max_steps=steps,
                     params={"num_samples": n, "horizon": t},
@@ -159,7 +159,7 @@ async def stack_mode(steps: int, task: str, n: int, t: int) -> None:
                 })  # fmt: skip
                 if r.done:
                     break
-    print(f"stack mode: {task}, N={n} T={t}, {len(rows)} steps (median ms per step)")
+    print(f"stack mode: {method} on {task}, N={n} T={t}, {len(rows)} steps (median ms per step)")
     for key in rows[0]:
         vals = [row[key] for row in rows]
         print(
@@ -241,13 +241,14 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=20)
     ap.add_argument("--steps", type=int, default=5)
     ap.add_argument("--task", default="push_button")
+    ap.add_argument("--method", default="vlmpc", help="stack mode's planner")
     args = ap.parse_args()
     # a terminated run still stops the services it started (Stack's __exit__ runs)
     signal.signal(signal.SIGTERM, _terminate)
     if args.mode == "compute":
         compute_mode(args.n, args.t, args.repeat, args.task)
     elif args.mode == "stack":
-        asyncio.run(stack_mode(args.steps, args.task, args.n, args.t))
+        asyncio.run(stack_mode(args.steps, args.task, args.n, args.t, args.method))
     else:
         asyncio.run(success_mode(args.methods.split(","), args.tasks.split(","), args.seeds,
                                  args.n, args.t, args.max_steps))  # fmt: skip
