@@ -150,11 +150,12 @@ async def stack_mode(steps: int, task: str, n: int, t: int, method: str) -> None
                 rows.append({
                     "gateway": p.get("gateway_ms", 0.0),
                     "predictor": p.get("predictor_ms", 0.0),
+                    "oracle rollout (sim)": p.get("sim_ms", 0.0),
                     "tracking": p.get("tracking_ms", 0.0),
                     "costs": p.get("pixel_cost_ms", 0.0) + p.get("vlm_cost_ms", 0.0),
                     "sim (observe + act)": r.timings.observe_ms + r.timings.act_ms,
                     "planner overhead": p["total_ms"] - p.get("gateway_ms", 0.0)
-                    - p.get("predictor_ms", 0.0),
+                    - p.get("predictor_ms", 0.0) - p.get("sim_ms", 0.0),
                     "step total": r.timings.total_ms,
                 })  # fmt: skip
                 if r.done:
