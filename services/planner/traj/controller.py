@@ -12,7 +12,8 @@ import numpy as np
 from services.common.gateway_api import SubTask
 from services.planner.traj.config import TrajConfig
 from services.planner.traj.grounding import GroundedObject
-from services.planner.traj.skills import OFF_TABLE, SKILLS, Phase, SkillContext, reach
+from services.planner.traj.places import OFF_TABLE
+from services.planner.traj.skills import SKILLS, Phase, SkillContext, reach
 
 HOLDING_MIN_WIDTH_M = 0.004  # closed fingers wider than this hold something
 STALL_M = 0.003  # end effector moved less than this over a re-plan: blocked (pressed, pushing)
@@ -121,7 +122,8 @@ def current_phase(
         except KeyError as e:
             return Missing(sub, str(e.args[0]))
         if p["phase"] >= len(phases):
-            ok = VERIFY.get(sub.verb, lambda *a: True)(sub, objects, fresh, gripper_width_m)
+            check = VERIFY.get(sub.verb)
+            ok = check is None or check(sub, objects, fresh, gripper_width_m)
             _next_subtask(p, retry=not ok and p["retries"] < cfg.max_retries)
             continue
         ph = phases[p["phase"]]

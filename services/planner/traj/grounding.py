@@ -58,8 +58,8 @@ class GroundedObject:
 
 def box_points(
     box: Box, depth: np.ndarray, camera: Camera, max_depth_m: float = 10.0
-) -> np.ndarray:
-    """World points (P, 3) of the box's pixels with a valid depth."""
+) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels (P, 2) and world points (P, 3) of the box's pixels with a valid depth."""
     h, w = depth.shape
     u0, v0 = max(0, int(np.floor(box.x1))), max(0, int(np.floor(box.y1)))
     u1, v1 = min(w - 1, int(np.ceil(box.x2))), min(h - 1, int(np.ceil(box.y2)))

@@ -139,7 +139,7 @@ class TrajVLMPC:
         return objects, boxes
 
     async def step(self, ctx: EpisodeContext) -> StepDecision:
-        cfg, timings = self.cfg, {}
+        cfg, timings = self.cfg, dict[str, float]()
         t_start = time.perf_counter()
         obs = ctx.observation
         ee = np.asarray(obs.ee_pose.position_m, float)

@@ -17,12 +17,11 @@ from typing import Any
 import numpy as np
 
 from services.planner.traj.grounding import GroundedObject
+from services.planner.traj.places import OFF_TABLE, off_table_goal, region_point, sweep_points
 
-OFF_TABLE = "off_table"
 PUSH_Z_M = 0.02  # fingertips at most this high above the table when pushing
 FINGER_M = 0.012  # half the closed fingers' thickness along a push
 PRESS_DEPTH_M = 0.014  # below the top face of a button
-PUSH_OVERSHOOT_M = 0.05  # off-table pushes end this far past the edge
 PUSH_OFF_LINE_M = 0.025  # this far off the push line: re-approach
 LOCK_AWAY_M = 0.15  # a static object's sighting improves only while the hand is this far away
 PUSH_ADVANCE_M = 0.05  # a steered push aims this far past the point behind the object
@@ -152,59 +151,11 @@ def press(sub: Any, c: SkillContext) -> list[Phase]:
     ]
 
 
-def region_point(d: GroundedObject, region: str) -> np.ndarray:
-    """A named area of a flat destination ("board:top_left"), in the world frame.
-
-    Areas are named as seen in the image of the sim's camera, which faces the robot from the
-    far side of the table: "top" = the robot's side (−x), "left" = the robot's right (−y).
-    """
-    fx, fy = REGIONS[region]
-    lo, hi = d.lo[:2], d.hi[:2]
-    return np.asarray(lo + (hi - lo) * np.array([fx, fy]))
-
-
-REGION_FRACTION = 0.18  # area points this far in from the board's edges (fraction of its side)
-_LO, _MID, _HI = REGION_FRACTION, 0.5, 1.0 - REGION_FRACTION
-REGIONS: dict[str, tuple[float, float]] = {
-    "center": (_MID, _MID),
-    "top": (_LO, _MID),
-    "bottom": (_HI, _MID),
-    "left": (_MID, _LO),
-    "right": (_MID, _HI),
-    "top_left": (_LO, _LO),
-    "top_right": (_LO, _HI),
-    "bottom_left": (_HI, _LO),
-    "bottom_right": (_HI, _HI),
-}
-
-
-def off_table_goal(o: GroundedObject, c: SkillContext, avoid: list[GroundedObject]) -> np.ndarray:
-    """Past the nearest reachable table edge whose push corridor is clear of interference."""
-    p = o.center[:2]
-    r = float(np.max(o.half_extent[:2]))
-    edges = np.array(
-        [
-            [p[0], c.table_hi[1] + r + PUSH_OVERSHOOT_M],
-            [p[0], c.table_lo[1] - r - PUSH_OVERSHOOT_M],
-        ]
-    )  # (E, 2): the side edges (the near one is under the robot, the far one out of reach)
-    dist = np.linalg.norm(edges - p, axis=1)
-    penalty = np.zeros(len(edges))
-    for a in avoid:  # how close each push line passes to each interference object
-        q = a.center[:2]
-        u = (edges - p) / dist[:, None]
-        along = ((q - p) * u).sum(1)
-        t = np.clip(along, 0.0, dist)
-        gap = np.linalg.norm(p + t[:, None] * u - q, axis=1) - float(np.max(a.half_extent[:2]))
-        penalty += np.where((gap < r + 0.05) & (along > 0), 10.0, 0.0)  # ahead and near
-    return np.asarray(edges[int(np.argmin(dist + penalty))])
-
-
 def push_goal(sub: Any, c: SkillContext) -> np.ndarray:
     dest = str(sub.destination)
     if dest == OFF_TABLE:
         avoid = [c.objects[a] for a in sub.avoid if a in c.objects]
-        return off_table_goal(c.obj(sub.target), c, avoid)
+        return off_table_goal(c.obj(sub.target), c.table_lo, c.table_hi, avoid)
     name, _, region = dest.partition(":")
     d = c.obj(name)
     return region_point(d, region) if region else np.asarray(d.center[:2])
@@ -277,21 +228,6 @@ def push(sub: Any, c: SkillContext) -> list[Phase]:
         ),
         Phase("lift", _at(c.ee[:2], hover), 1.0, 0.02, ignore=ig),
     ]
-
-
-def sweep_points(s: GroundedObject, tool_half: np.ndarray) -> np.ndarray:
-    """Passes along y across the surface, spaced by the tool's length along x: (2·passes, 2)."""
-    span_x = float(s.hi[0] - s.lo[0])
-    passes = max(1, int(np.ceil(span_x / (1.8 * float(tool_half[0])) - 1e-6)))
-    xs = (
-        np.linspace(s.lo[0] + tool_half[0] * 0.9, s.hi[0] - tool_half[0] * 0.9, passes)
-        if passes > 1
-        else np.array([s.center[0]])
-    )
-    reach = float(tool_half[1]) + 0.015
-    y0, y1 = float(s.lo[1]) - reach, float(s.hi[1]) + reach
-    ys = np.array([[y0, y1] if i % 2 == 0 else [y1, y0] for i in range(passes)])
-    return np.stack([np.repeat(xs, 2), ys.reshape(-1)], axis=1)
 
 
 @skill("wipe", "clean")

@@ -29,7 +29,7 @@ def value_colours(values: np.ndarray, vmax: float) -> np.ndarray:
     white = np.array([255.0, 255.0, 255.0])
     out = white - neg * (white - np.array([30.0, 60.0, 230.0]))
     out = out - pos * (out - np.array([220.0, 30.0, 30.0]))
-    return out.astype(np.uint8)
+    return np.asarray(out, dtype=np.uint8)
 
 
 def value_map_picture(
@@ -47,9 +47,9 @@ def value_map_picture(
     vals = sample_map(plan.value, plan.grid, torch.as_tensor(pts, dtype=torch.float32), 0.0)
     vmax = float(plan.value.max())
     tint = value_colours(vals.numpy(), vmax)
-    img = (rgb.astype(float) * (1 - alpha) + tint.astype(float) * alpha).astype(np.uint8)
+    blend = (rgb.astype(float) * (1 - alpha) + tint.astype(float) * alpha).astype(np.uint8)
     scale = max(1, int(np.ceil(MIN_SIDE_PX / max(h, w))))
-    img = cv2.resize(img, (w * scale, h * scale), interpolation=cv2.INTER_NEAREST)
+    img = cv2.resize(blend, (w * scale, h * scale), interpolation=cv2.INTER_NEAREST)
 
     def pix(p: np.ndarray) -> np.ndarray:
         uv, z = camera.project(p)

@@ -16,7 +16,7 @@ from services.planner.traj.controller import (
     record_plan,
 )
 from services.planner.traj.grounding import GroundedObject
-from services.planner.traj.skills import SkillContext, off_table_goal, region_point, sweep_points
+from services.planner.traj.places import off_table_goal, region_point, sweep_points
 
 CFG = TrajConfig()
 
@@ -127,11 +127,11 @@ def test_region_points_follow_the_image_convention() -> None:
 
 def test_off_table_goal_takes_the_near_edge_unless_blocked() -> None:
     flat = obj("flat_block", [0.5, 0.2, 0.01], [0.04, 0.04, 0.01])
-    c = SkillContext({}, np.zeros(3), 0.0, np.array([0.15, -0.35]), np.array([0.85, 0.35]), 0.1)
-    g = off_table_goal(flat, c, [])
+    lo, hi = np.array([0.15, -0.35]), np.array([0.85, 0.35])
+    g = off_table_goal(flat, lo, hi, [])
     assert g[1] > 0.35 and abs(g[0] - 0.5) < 1e-9
     in_the_way = obj("upright_block", [0.5, 0.3, 0.04], [0.015, 0.015, 0.04])
-    assert off_table_goal(flat, c, [in_the_way])[1] < -0.35
+    assert off_table_goal(flat, lo, hi, [in_the_way])[1] < -0.35
 
 
 def test_sweep_covers_the_surface_with_the_tool() -> None:
