@@ -127,8 +127,10 @@ async def run_episode(
 
 
 async def success_bench(tasks: list[str], seeds: list[int], cfg: TrajConfig, size: int) -> None:
+    changed = cfg.model_dump(exclude_defaults=True, exclude={"trace_picture"})
     print(
         f"\nsuccess rates: traj-vlmpc, local backend, {size}×{size}, "
+        f"settings {changed or 'default'}, "
         f"attraction={cfg.attraction}, J={cfg.n_trajectories}, N_T={cfg.n_points}, "
         f"map {cfg.voxels}³, re-plan every {cfg.replan_every} actions"
     )
@@ -159,15 +161,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--tasks", nargs="*", default=list(TASKS))
     ap.add_argument("--attraction", choices=["gaussian", "linear"], default=None)
+    ap.add_argument(
+        "--set", nargs="*", default=[], metavar="KEY=VALUE", help="TrajConfig overrides"
+    )
     ap.add_argument("--size", type=int, default=128, help="camera image side, pixels")
     ap.add_argument("--threads", type=int, default=1, help="torch threads (the planner's default)")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     timing_bench(args.repeats, args.j, args.n_t, args.voxels)
     if args.episodes > 0:
-        cfg = TrajConfig(trace_picture=False)
+        overrides: dict[str, Any] = dict(kv.split("=", 1) for kv in args.set)
         if args.attraction:
-            cfg = cfg.model_copy(update={"attraction": args.attraction})
+            overrides["attraction"] = args.attraction
+        cfg = TrajConfig.model_validate({"trace_picture": False, **overrides})
         seeds = list(range(args.first_seed, args.first_seed + args.episodes))
         asyncio.run(success_bench(args.tasks, seeds, cfg, args.size))
     return 0
