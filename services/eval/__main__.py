@@ -43,6 +43,7 @@ def _matrix_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-steps", type=int, default=None, help="override the task step limit")
     p.add_argument("--planner-url", default=None, help="default: $PLANNER_URL")
     p.add_argument("--launch", action="store_true", help="start the four services locally")
+    p.add_argument("--base-port", type=int, default=8000, help="with --launch: planner's port")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -103,9 +104,10 @@ def main(argv: list[str] | None = None) -> int:
         print("\n".join(lines))
 
     if args.launch:
-        from services.launcher import Stack
+        from services.launcher import SERVICES, Stack
 
-        with Stack(log_dir=run_dir.path / "logs", ready_timeout_s=300) as stack:
+        ports = {name: port - 8000 + args.base_port for name, port in SERVICES.items()}
+        with Stack(ports=ports, log_dir=run_dir.path / "logs", ready_timeout_s=300) as stack:
             go(stack.urls()["planner"], stack.urls()["vlm_gateway"])
     else:
         go(planner_url, urls.gateway_url)
