@@ -31,7 +31,13 @@ import orjson
 import redis
 
 from services.common.codecs import encode_png
-from services.common.gateway_api import ENDPOINTS, RESULTS, DetectRequest, LocalizeRequest
+from services.common.gateway_api import (
+    ENDPOINTS,
+    RESULTS,
+    DetectRequest,
+    DirectionRequest,
+    LocalizeRequest,
+)
 from services.common.schemas import Box
 from services.common.service import ServiceMetrics
 from services.launcher import redis_reachable
@@ -233,6 +239,42 @@ async def sub_goal_agreement(episodes: int, every: int = 3) -> None:
     )
 
 
+async def direction_agreement(episodes: int, every: int = 2) -> None:
+    """Does φs (local rules) point where the scripted expert moves? Per axis, where it moves."""
+    gw = Gateway(GatewaySettings(), LRUStore(), ServiceMetrics("bench"))
+    agree: dict[str, list[int]] = defaultdict(list)
+    for task in ("push_button", "put_in_bowl", "move_to_area"):
+        for seed in range(episodes):
+            env = make_env(task, 2000 + seed, (128, 128))
+            try:
+                expert = make_expert(env)
+                for step in range(env.step_limit):
+                    obs = env.observe()
+                    action = expert.act()
+                    if step % every == 0:
+                        req = DirectionRequest(
+                            image=obs.rgb, instruction=env.instruction, depth=obs.depth,
+                            intrinsics=obs.intrinsics, world_T_cam=obs.world_T_cam,
+                            achieved=[{"gripper_closed": obs.gripper_closed}],
+                        )  # fmt: skip
+                        got = orjson.loads(await gw.handle("direction", req, "no-store"))["result"]
+                        for axis, key in enumerate(("dx", "dy", "dz")):
+                            if abs(action[axis]) > 0.004:  # the expert clearly moves on this axis
+                                agree[f"{task}.{key}"].append(
+                                    int(got[key] == int(np.sign(action[axis])))
+                                )
+                    env.act(action)
+                    if env.task.success():  # type: ignore[attr-defined]
+                        break
+            finally:
+                env.close()
+    print(
+        f"direction (local rules) vs the scripted expert's motion sign, {episodes} episodes/task:"
+    )
+    for key in sorted(agree):
+        print(f"  {key:<18} {np.mean(agree[key]):6.1%}  (n={len(agree[key])})")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--scenes", type=int, default=240)
@@ -249,6 +291,7 @@ def main() -> None:
     asyncio.run(local_latency(args.repeats))
     asyncio.run(accuracy(args.scenes, args.seed))
     asyncio.run(sub_goal_agreement(args.episodes))
+    asyncio.run(direction_agreement(max(2, args.episodes // 2)))
 
 
 if __name__ == "__main__":

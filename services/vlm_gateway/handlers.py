@@ -6,6 +6,7 @@ import re
 from collections.abc import Awaitable, Callable
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
 import orjson
 
 from services.common.gateway_api import (
@@ -129,6 +130,22 @@ async def _scene_state(
     return state, loc
 
 
+def _region_centres(state: rules.SceneState, subtasks: list[SubTask], p: Prepared) -> None:
+    """3-D points of named areas ("board:top_left"): their box centre on the depth image."""
+    if p.depth is None or p.camera is None:
+        return
+    h, w = p.depth.shape
+    for t in subtasks:
+        dest = t.destination or ""
+        box = rules.region_box(dest, state.boxes) if ":" in dest else None
+        if box is None:
+            continue
+        u, v = (round(min(max(c, 0), n - 1)) for c, n in zip(box.center, (w, h), strict=True))
+        d = float(p.depth[v, u])
+        if np.isfinite(d) and d > 0:
+            state.centres[dest] = p.camera.unproject(np.array([u, v], float), np.array(d))
+
+
 async def _rules_localize(
     gw: Gateway, spec: Spec, p: Prepared
 ) -> tuple[LocalizeResult, Located, rules.SceneState]:
@@ -141,26 +158,28 @@ async def _rules_localize(
         if n
     }
     state, loc = await _scene_state(gw, spec, p, list(scene))
+    _region_centres(state, subtasks, p)
+    seen = dict(state.boxes)  # the answer reports what was seen; the rules also use the hidden
+    hidden = rules.fill_occluded(subtasks, state)
     i = rules.current_subtask(subtasks, _start_index(gw, p, subtasks), state, gw.rules)
     goal = rules.sub_goal_of(subtasks[i])
-    goal_box = rules.region_box(goal, state.boxes)
+    goal_box = rules.region_box(goal, seen)
     # interference: what the instruction says to avoid, and every other object of the scene
     others = [c for c in scene if c not in involved]
     avoid = list(dict.fromkeys([*(a for t in subtasks for a in t.avoid), *others]))
     wanted = [GRIPPER, goal.partition(":")[0], *avoid]
     result = LocalizeResult(
-        end_effector=state.boxes.get(GRIPPER),
+        end_effector=seen.get(GRIPPER),
         sub_goal=goal_box,
         sub_goal_name=goal,
-        interference=[state.boxes[a] for a in avoid if a in state.boxes],
+        interference=[seen[a] for a in avoid if a in seen],
         subtask_index=i,
         subtask=subtasks[i],
         num_subtasks=len(subtasks),
-        missing=[w for w in wanted if w not in state.boxes],
+        missing=[w for w in wanted if w not in seen],
     )
-    loc.raw = orjson.dumps(
-        {"located": orjson.loads(loc.raw), "state": {"subtask_index": i, "hints": state.hints}}
-    ).decode()
+    raw_state = {"subtask_index": i, "hints": state.hints, "behind_gripper": hidden}
+    loc.raw = orjson.dumps({"located": orjson.loads(loc.raw), "state": raw_state}).decode()
     return result, loc, state
 
 
@@ -216,8 +235,11 @@ async def direction(gw: Gateway, spec: Spec, p: Prepared) -> Body:
     if spec.reasoner is None:
         loc_result, loc, state = await _rules_localize(gw, spec, p)
         assert loc_result.subtask is not None
+        _, plan = _plan(gw, p)
+        i = loc_result.subtask_index
+        nxt = plan[i + 1] if i + 1 < len(plan) else None
         result = rules.direction(
-            loc_result.subtask, loc_result.sub_goal_name, state, gw.rules, p.camera
+            loc_result.subtask, loc_result.sub_goal_name, state, gw.rules, p.camera, nxt
         )
         return _body(result, loc.raw, loc.model, RULES_ID, RULES_VERSION)
     a = await gw.backend(spec.reasoner).ask("name_targets", p, prompt_values(gw, p))

@@ -43,6 +43,12 @@ class RuleParams:
     grasp_m: float = 0.03
     hover_m: float = 0.08
     """Height above a pick/place target the end effector travels at."""
+    approach_m: float = 0.05
+    """How far behind an object (from its destination) a push starts."""
+    push_step_m: float = 0.05
+    """Nominal push length: axes carrying under dead band / push_step_m of it are 0."""
+    push_height_m: float = 0.04
+    """Fingertips within this height of a pushed object are low enough to push it."""
     deadband_px: float = 2.0
 
 
@@ -125,11 +131,28 @@ def subtask_done(task: SubTask, s: SceneState, p: RuleParams) -> bool:
             return held
         # near the fingertips and (when the caller says) the fingers closed
         return _near(task.target, GRIPPER, s, p) and _hint(s, "gripper_closed") is not False
-    if task.verb == "reach":
+    if task.verb == "reach":  # a push starts from behind the object, at its height
+        obj, ee = s.centres.get(task.target), s.centres.get(GRIPPER)
+        if obj is not None and ee is not None:
+            low = abs(float(ee[2] - obj[2])) < p.push_height_m
+            return low and float(np.hypot(*(ee - obj)[:2])) < p.near_m + p.approach_m
         return _near(task.target, GRIPPER, s, p)
     if task.verb in ("place", "push") and task.destination and task.destination != OFF_TABLE:
         return _inside(task.target, task.destination, s) and not _near(task.target, GRIPPER, s, p)
     return False  # press / push off / wipe: the last word belongs to the task's success check
+
+
+def fill_occluded(subtasks: list[SubTask], s: SceneState) -> list[str]:
+    """Plan objects the camera cannot see while the gripper is visible are behind it (the
+    camera faces the robot): for the rules they sit at the gripper. Returns their names."""
+    hidden = []
+    for name in dict.fromkeys(t.target for t in subtasks):
+        if name not in s.boxes and GRIPPER in s.boxes:
+            s.boxes[name] = s.boxes[GRIPPER].model_copy(update={"label": name, "score": 0.3})
+            if GRIPPER in s.centres:
+                s.centres[name] = s.centres[GRIPPER].copy()
+            hidden.append(name)
+    return hidden
 
 
 def current_subtask(subtasks: list[SubTask], start: int, s: SceneState, p: RuleParams) -> int:
@@ -181,15 +204,59 @@ def _image_delta_to_world(
     return np.array([dxy[0], dxy[1], 0.0]), 1.0 / max(1e-6, float(np.abs(J).max()))
 
 
+def _push_line(task: SubTask, nxt: SubTask | None, s: SceneState) -> np.ndarray | None:
+    """Unit ground-plane direction object → destination of the push this sub-task serves."""
+    push = task if task.verb == "push" else nxt if task.verb == "reach" else None
+    if push is None or push.verb != "push" or not push.destination:
+        return None
+    obj, dest = s.centres.get(push.target), s.centres.get(push.destination)
+    if obj is None or dest is None:
+        return None
+    d = (dest - obj)[:2]
+    n = float(np.linalg.norm(d))
+    return np.array([d[0] / n, d[1] / n, 0.0]) if n > 1e-6 else None
+
+
+def _offset_3d(
+    task: SubTask, nxt: SubTask | None, goal_name: str, s: SceneState, p: RuleParams
+) -> np.ndarray | None:
+    """World offset from the fingertips to where they should go next (None without 3-D)."""
+    ee = s.centres.get(GRIPPER)
+    if ee is None:
+        return None
+    line = _push_line(task, nxt, s)
+    if task.verb == "push" and line is not None:
+        # push along object → destination, low (descend only when too high to touch it)
+        obj = s.centres[task.target]
+        dz = obj[2] - ee[2] if ee[2] - obj[2] > p.push_height_m else 0.0
+        return np.array([line[0] * p.push_step_m, line[1] * p.push_step_m, dz])
+    if task.verb == "reach" and line is not None:
+        # come to the far side of the object from the destination, then push
+        obj = s.centres[task.target]
+        target = obj - line * p.approach_m
+        delta = target - ee
+        if float(np.hypot(delta[0], delta[1])) > p.grasp_m:
+            delta[2] += p.hover_m  # travel above, descend behind the object
+        return delta
+    goal = s.centres.get(goal_name)
+    if goal is None:
+        return None
+    delta = goal - ee
+    if task.verb in ("pick", "place") and float(np.hypot(delta[0], delta[1])) > p.near_m:
+        delta[2] += p.hover_m  # travel above the target, descend once over it
+    return delta
+
+
 def direction(
     task: SubTask,
     goal_name: str,
     s: SceneState,
     p: RuleParams,
     camera: Camera | None,
+    nxt: SubTask | None = None,
     default_depth_m: float = 1.0,
 ) -> DirectionResult:
-    """φs (Eq. 1) as a rule: signs of the offset from the end effector to the sub-goal."""
+    """φs (Eq. 1) as a rule: signs of the offset from the end effector to where it goes next."""
     close = task.verb in ("place", "wipe") or (
         task.verb == "pick" and _near(goal_name, GRIPPER, s, p)
     )
@@ -199,12 +266,9 @@ def direction(
         return DirectionResult(
             dx=0, dy=0, dz=0, g=int(close), target=goal_name, reasoning=f"{missing} not visible"
         )
-    base = goal_name.partition(":")[0]
-    if GRIPPER in s.centres and base in s.centres and ":" not in goal_name:
-        delta = s.centres[base] - s.centres[GRIPPER]
+    delta = _offset_3d(task, nxt, goal_name, s, p)
+    if delta is not None:
         horiz = float(np.hypot(delta[0], delta[1]))
-        if task.verb in ("pick", "place") and horiz > p.near_m:
-            delta[2] += p.hover_m  # travel above the target, descend once over it
         if task.verb == "pick":
             close = float(np.linalg.norm(delta)) < p.grasp_m or (_hint(s, "grasped") is True)
         if task.verb == "place":
@@ -212,7 +276,9 @@ def direction(
         signs = _signs(delta, p.deadband_m)
         why = f"3-D offset to {goal_name}: {np.round(delta, 3).tolist()} m"
     else:
-        depth = float(s.centres[GRIPPER][2]) if GRIPPER in s.centres else default_depth_m
+        depth = default_depth_m
+        if camera is not None and GRIPPER in s.centres:
+            depth = float(camera.project(s.centres[GRIPPER])[1])  # camera z, not world z
         delta, m_per_px = _image_delta_to_world(ee_box, goal_box, camera, depth)
         signs = _signs(delta, p.deadband_px * m_per_px)
         why = f"image offset to {goal_name} mapped to the ground plane"
