@@ -36,8 +36,8 @@ TASKS = ("push_button", "push_off_table", "put_in_bowl", "move_to_area", "wipe_s
          "long_horizon")  # fmt: skip
 
 
-def timing_bench(repeats: int, j: int, n_t: int, voxels: int) -> None:
-    cfg = TrajConfig(n_trajectories=j, n_points=n_t, voxels=voxels)
+def timing_bench(repeats: int, j: int, n_t: int, voxels: int, refine: int) -> None:
+    cfg = TrajConfig(n_trajectories=j, n_points=n_t, voxels=voxels, refine_passes=refine)
     grid = make_grid(cfg)
     p0, p1 = np.array([0.35, -0.2, 0.25]), np.array([0.65, 0.2, 0.05])
     lo = np.array([[0.48, -0.03, 0.0], [0.55, 0.1, 0.0]])
@@ -55,8 +55,10 @@ def timing_bench(repeats: int, j: int, n_t: int, voxels: int) -> None:
         rows["total"].append((time.perf_counter() - t0) * 1e3)
         for key in ("value_map_ms", "sampling_ms", "cost_ms"):
             rows[key].append(r.timings_ms[key])
-    print(f"planning iteration, J={j}, N_T={n_t}, map {voxels}³, {repeats} runs, "
-          f"torch threads={torch.get_num_threads()}")  # fmt: skip
+    print(
+        f"\nplanning iteration, J={j}, N_T={n_t}, map {voxels}³, {refine} refinement pass(es) "
+        f"(+{refine * j} candidates), {repeats} runs, torch threads={torch.get_num_threads()}"
+    )
     for key, vals in rows.items():
         a = np.asarray(vals)
         print(
@@ -69,6 +71,45 @@ def timing_bench(repeats: int, j: int, n_t: int, voxels: int) -> None:
         f"p50 {np.percentile(search, 50):7.2f} ms   (the search alone, map given)"
     )
     print(f"  machine load average (1 min) during the run: {os.getloadavg()[0]:.2f}")
+
+
+AVOIDANCE_VARIANTS: dict[str, dict[str, Any]] = {
+    "gaussian (paper V) + length": {"attraction": "gaussian"},
+    "gaussian (paper C_j exactly)": {"attraction": "gaussian", "length_weight": 0.0},
+    "linear (authors) + length": {"attraction": "linear"},
+    "linear (authors), no length": {"attraction": "linear", "length_weight": 0.0},
+}
+
+
+def avoidance_bench(scenes: int, seed: int = 0) -> None:
+    """Random scenes with an obstacle box on the straight segment: how often T* hits it, and
+    how much longer than the segment it is, per value-map variant (same scenes for each)."""
+    rng = np.random.default_rng(seed)
+    lo_ws, hi_ws = np.array([0.3, -0.35, 0.04]), np.array([0.8, 0.35, 0.2])
+    p0, p1 = rng.uniform(lo_ws, hi_ws, (2, 4 * scenes, 3))
+    keep = np.linalg.norm(p1 - p0, axis=1) > 0.2  # room for an obstacle between the two
+    p0, p1 = p0[keep][:scenes], p1[keep][:scenes]
+    mid = 0.5 * (p0 + p1) + rng.normal(0, 0.01, (scenes, 3))
+    half = rng.uniform(0.015, 0.04, (scenes, 3))
+    top = mid[:, 2] + rng.uniform(0.0, 0.05, scenes)  # a post standing on the table
+    half[:, 2] = top / 2
+    centre = np.concatenate([mid[:, :2], half[:, 2:]], axis=1)
+    print(f"\navoidance: {scenes} random scenes, an obstacle on the segment (J=64, N_T=50, 64³)")
+    for name, over in AVOIDANCE_VARIANTS.items():
+        cfg = TrajConfig(**over)
+        grid = make_grid(cfg)
+        hits, ratio = 0, []
+        for k in range(scenes):
+            lo, hi = centre[k] - half[k], centre[k] + half[k]
+            r = plan_trajectory(p0[k], p1[k], lo[None], hi[None], cfg, seed=k, grid=grid)
+            pts = r.best_points
+            hits += bool(np.all((pts > lo - 0.01) & (pts < hi + 0.01), axis=1).any())
+            length = np.linalg.norm(np.diff(pts, axis=0), axis=1).sum()
+            ratio.append(length / max(np.linalg.norm(p1[k] - p0[k]), 1e-9))
+        print(
+            f"  {name:<30} T* through the obstacle (+1 cm) {100 * hits / scenes:5.1f} %   "
+            f"length / segment  mean {np.mean(ratio):.3f}  p95 {np.percentile(ratio, 95):.3f}"
+        )
 
 
 @asynccontextmanager
@@ -160,6 +201,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--episodes", type=int, default=0, help="seeds per task (0: timings only)")
     ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--tasks", nargs="*", default=list(TASKS))
+    ap.add_argument("--avoidance", type=int, default=0, help="random obstacle scenes (0: none)")
     ap.add_argument("--attraction", choices=["gaussian", "linear"], default=None)
     ap.add_argument(
         "--set", nargs="*", default=[], metavar="KEY=VALUE", help="TrajConfig overrides"
@@ -168,7 +210,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int, default=1, help="torch threads (the planner's default)")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
-    timing_bench(args.repeats, args.j, args.n_t, args.voxels)
+    for refine in (0, 1):
+        timing_bench(args.repeats, args.j, args.n_t, args.voxels, refine)
+    if args.avoidance > 0:
+        avoidance_bench(args.avoidance)
     if args.episodes > 0:
         overrides: dict[str, Any] = dict(kv.split("=", 1) for kv in args.set)
         if args.attraction:

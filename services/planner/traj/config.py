@@ -32,8 +32,14 @@ class TrajConfig(BaseSettings):
         default=0.35, gt=0, le=2, description="σ_r at most this fraction of the segment length"
     )
     n_trajectories: int = Field(default=64, ge=1, le=4096, description="J candidates")
-    n_sub: int = Field(default=3, ge=1, le=32, description="N_sub sampled points per candidate")
+    n_sub: int = Field(
+        default=1, ge=1, le=32, description="N_sub sampled points per candidate (authors: 1)"
+    )
     n_points: int = Field(default=50, ge=4, le=1000, description="N_T points per candidate")
+    refine_passes: int = Field(
+        default=1, ge=0, le=4, description="narrower passes around T* (the authors sample twice)"
+    )
+    refine_shrink: float = Field(default=0.3, gt=0, le=1, description="σ_r factor per pass")
     include_straight: bool = Field(
         default=True, description="candidate 0 is the straight segment (an addition to the paper)"
     )

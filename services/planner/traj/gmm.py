@@ -75,6 +75,15 @@ def gmm_trajectories(
     if include_straight:
         t = torch.linspace(0.0, 1.0, n_sub + 2, dtype=p_init.dtype)[1:-1]
         samples[0] = p_init + t[:, None] * (p_end - p_init)
+    samples, points = assemble(p_init, p_end, samples, n_points)
+    return TrajectorySet(centers=centers, lambdas=lam, samples=samples, points=points)
+
+
+def assemble(
+    p_init: torch.Tensor, p_end: torch.Tensor, samples: torch.Tensor, n_points: int
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Sub-points (J, N_sub, 3) → ordered along the segment, joined to both ends, interpolated."""
+    j = samples.shape[0]
     d = p_end - p_init
     proj = (samples - p_init) @ d / (d @ d).clamp_min(EPS)  # position along the segment
     order = proj.argsort(dim=1)
@@ -82,5 +91,25 @@ def gmm_trajectories(
     poly = torch.cat(
         [p_init.expand(j, 1, 3), samples, p_end.expand(j, 1, 3)], dim=1
     )  # (J, N_sub + 2, 3)
-    points = resample_by_arclength(poly, n_points)  # Interpolate(·)  Eq. 4.6
-    return TrajectorySet(centers=centers, lambdas=lam, samples=samples, points=points)
+    return samples, resample_by_arclength(poly, n_points)  # Interpolate(·)  Eq. 4.6
+
+
+def refine_trajectories(
+    p_init: torch.Tensor,
+    p_end: torch.Tensor,
+    best_samples: torch.Tensor,
+    *,
+    sigma_r: float,
+    n_trajectories: int,
+    n_points: int,
+    seed: int,
+) -> TrajectorySet:
+    """A second, narrower pass around the best candidate's sub-points (the authors' release
+    samples twice, the second time with a smaller variance); candidate 0 is the best itself."""
+    p_init = torch.as_tensor(p_init, dtype=torch.float64)
+    p_end = torch.as_tensor(p_end, dtype=torch.float64)
+    gen = torch.Generator().manual_seed(int(seed) + 1)
+    noise = torch.randn(n_trajectories, *best_samples.shape, generator=gen, dtype=p_init.dtype)
+    noise[0] = 0.0
+    samples, points = assemble(p_init, p_end, best_samples[None] + sigma_r * noise, n_points)
+    return TrajectorySet(best_samples[None].clone(), torch.zeros(1), samples, points)

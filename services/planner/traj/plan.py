@@ -10,7 +10,7 @@ import numpy as np
 import torch
 
 from services.planner.traj.config import TrajConfig
-from services.planner.traj.gmm import TrajectorySet, gmm_trajectories
+from services.planner.traj.gmm import TrajectorySet, gmm_trajectories, refine_trajectories
 from services.planner.traj.value_map import Scene, VoxelGrid, trajectory_costs, value_map
 
 
@@ -70,12 +70,22 @@ def plan_trajectory(
         include_straight=cfg.include_straight,
     )
     t2 = time.perf_counter()
-    value_costs = trajectory_costs(v, grid, ts.points, cfg.forbidden_value)  # C_j
-    costs = value_costs
-    if cfg.length_weight > 0:
-        path_m = (ts.points[:, 1:] - ts.points[:, :-1]).norm(dim=-1).sum(dim=-1)
-        costs = value_costs + cfg.length_weight * cfg.n_points * path_m.to(value_costs.dtype)
+    value_costs, costs = _costs(v, grid, ts, cfg)
     best = int(torch.argmin(costs))  # T* = argmin_j C_j
+    for k in range(cfg.refine_passes):  # narrower passes around T*, the map reused
+        sigma_k = sigma * cfg.refine_shrink ** (k + 1)
+        rs = refine_trajectories(
+            ts.points.new_tensor(p_init), ts.points.new_tensor(p_end), ts.samples[best],
+            sigma_r=sigma_k, n_trajectories=cfg.n_trajectories, n_points=cfg.n_points,
+            seed=seed + 7919 * (k + 1),
+        )  # fmt: skip
+        rv, rc = _costs(v, grid, rs, cfg)
+        ts = TrajectorySet(
+            ts.centers, ts.lambdas, torch.cat([ts.samples, rs.samples]),
+            torch.cat([ts.points, rs.points]),
+        )  # fmt: skip
+        value_costs, costs = torch.cat([value_costs, rv]), torch.cat([costs, rc])
+        best = int(torch.argmin(costs))
     t3 = time.perf_counter()
     timings = {
         "value_map_ms": 1e3 * (t1 - t0),
@@ -83,6 +93,19 @@ def plan_trajectory(
         "cost_ms": 1e3 * (t3 - t2),
     }
     return PlanResult(ts, costs, value_costs, best, v, grid, sigma, timings)
+
+
+def _costs(
+    v: torch.Tensor, grid: VoxelGrid, ts: TrajectorySet, cfg: TrajConfig
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """(C_j = Σ_i V(P_i^j), C_j + the path-length term) for every candidate."""
+    value_costs = trajectory_costs(v, grid, ts.points, cfg.forbidden_value)  # C_j
+    if cfg.length_weight == 0:
+        return value_costs, value_costs
+    path_m = (ts.points[:, 1:] - ts.points[:, :-1]).norm(dim=-1).sum(dim=-1)
+    return value_costs, value_costs + cfg.length_weight * cfg.n_points * path_m.to(
+        value_costs.dtype
+    )
 
 
 def prefix_actions(points: np.ndarray, step_m: float, n_actions: int, grip: float) -> np.ndarray:

@@ -40,3 +40,18 @@ def test_length_term_off_reproduces_the_paper_cost() -> None:
     r = plan_trajectory(np.array([0.4, 0, 0.2]), np.array([0.6, 0, 0.1]), np.zeros((0, 3)),
                         np.zeros((0, 3)), cfg, seed=0)  # fmt: skip
     assert np.allclose(r.costs.numpy(), r.value_costs.numpy())
+
+
+def test_refinement_pass_never_loses_the_first_best_and_shortens_detours() -> None:
+    p0, p1 = np.array([0.35, -0.05, 0.08]), np.array([0.7, 0.05, 0.08])
+    lo, hi = np.array([[0.5, -0.03, 0.0]]), np.array([[0.55, 0.03, 0.15]])
+    base = TrajConfig(n_trajectories=48, voxels=40, refine_passes=0)
+    one = plan_trajectory(p0, p1, lo, hi, base, seed=5)
+    two = plan_trajectory(p0, p1, lo, hi, base.model_copy(update={"refine_passes": 1}), seed=5)
+    assert two.costs.shape == (96,)
+    # the first pass is the same draw; the second pass starts from its best (candidate 48)
+    assert np.allclose(two.costs[:48].numpy(), one.costs.numpy())
+    assert np.isclose(float(two.costs[48]), float(one.costs[one.best]))
+    assert float(two.costs.min()) <= float(one.costs.min())
+    ends = two.trajectories.points[48:]
+    assert np.allclose(ends[:, 0].numpy(), p0) and np.allclose(ends[:, -1].numpy(), p1)

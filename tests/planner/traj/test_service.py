@@ -14,6 +14,7 @@ from services.common.planner_api import EpisodeCreate, PlanRequest
 from services.common.schemas import TaskSpec
 from services.planner.app import create_app
 from services.planner.base import Clients
+from services.planner.traj.config import TrajConfig
 from tests.planner.conftest import LocalStack
 
 
@@ -27,11 +28,13 @@ async def test_episode_presses_the_named_button(local_stack: LocalStack) -> None
     assert res.status == "success"
     steps = (await pc.trace(ep.id)).steps
     planned = [t for t in steps if "costs" in t]
+    cfg = TrajConfig()
+    n = cfg.n_trajectories * (1 + cfg.refine_passes)  # the first pass and its refinement
     assert planned and steps[0]["subtasks"][0]["verb"] == "push"
     for t in planned:
         total = np.asarray(t["costs"]["total"])
-        assert total.shape == (64,) and t["chosen_index"] == int(np.argmin(total))
-        assert np.asarray(t["candidates"]).shape == (64, 10, 3)
+        assert total.shape == (n,) and t["chosen_index"] == int(np.argmin(total))
+        assert np.asarray(t["candidates"]).shape == (n, 10, 3)
         # candidates run from the end effector to the sub-goal
         assert np.allclose(np.asarray(t["candidates"])[:, 0], t["p_init"], atol=2e-3)
         assert np.allclose(np.asarray(t["candidates"])[:, -1], t["p_end"], atol=2e-3)
