@@ -17,6 +17,9 @@ from services.vlm_gateway.backends.base import Detected, Prepared
 from services.vlm_gateway.settings import GatewaySettings
 
 _BINARY_FIELDS = {"image", "goal_image", "depth"}
+VISIBLE_SURFACE_OFFSET_M = 0.012
+"""Visible surface → body centre, along the ground-plane view direction (measured on the sim's
+hand and 4 cm blocks: the uncorrected estimate sat 1.4 cm towards the camera)."""
 
 
 def _b64(text: str, name: str, max_bytes: int) -> bytes:
@@ -121,4 +124,9 @@ def centre_3d(
     centre: np.ndarray = (lo + hi) / 2
     if tool:  # the gripper acts at its fingertips, the lowest visible points, not its middle
         centre[2] = np.percentile(pts[:, 2], 5)
+    # the camera sees the near side of a body: its centre lies further along the view direction
+    view = centre[:2] - camera.world_T_cam[:2, 3]
+    norm = float(np.linalg.norm(view))
+    if norm > 1e-6:
+        centre[:2] += view / norm * VISIBLE_SURFACE_OFFSET_M
     return centre
