@@ -193,7 +193,7 @@ class TrajVLMPC:
         seed = cfg.seed + ctx.seed
         plan = plan_trajectory(ee, goal, lo, hi, cfg, seed)
         timings.update(plan.timings_ms)
-        step_m = min(cur.phase.speed_m or cfg.step_m, cfg.step_m, self.settings.max_step_m)
+        step_m = min(cur.phase.speed_m or cfg.step_m, cfg.step_m, ctx.settings.max_step_m)
         actions = prefix_actions(plan.best_points, step_m, cfg.replan_every, cur.phase.grip)
         record_plan(prog, ee, cur, len(actions))
         sub_pts = np.linspace(0, cfg.n_points - 1, min(cfg.n_points, 10)).round().astype(int)
