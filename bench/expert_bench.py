@@ -18,6 +18,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--tasks", default=",".join(TASKS))
+    ap.add_argument(
+        "--random-start", type=int, default=0, help="random actions before the expert takes over"
+    )
     args = ap.parse_args(argv)
     print(
         f"{'task':<16}{'success':>9}{'interf.':>9}{'steps':>8}{'limit':>7}{'s/ep':>7}  failed seeds"
@@ -27,7 +30,12 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         for seed in range(args.first_seed, args.first_seed + args.seeds):
             env = make_env(task, seed, (64, 64))
-            info = run_expert(env)
+            rng = np.random.default_rng(seed)
+            for _ in range(args.random_start):
+                a = rng.uniform(-0.05, 0.05, 7)
+                a[3:6], a[6] = 0.0, float(rng.random() > 0.5)
+                env.act(a)
+            info = run_expert(env, env.step_limit - env.step_count)
             good = bool(info["success"]) and not info["interference_moved"]
             ok += good
             interf += bool(info["interference_moved"])
