@@ -249,3 +249,14 @@ def test_images_are_identical_across_processes() -> None:
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True
     )
     assert out.stdout.strip().splitlines()[-1] == _episode_digest("long_horizon", 12)
+
+
+@pytest.mark.parametrize("task", list(TASKS))
+def test_goal_image_does_not_perturb_the_episode(task: str) -> None:
+    with_goal, without = make_env(task, 21, SIZE), make_env(task, 21, SIZE)
+    assert not np.array_equal(with_goal.goal_image(), with_goal.render()[0])
+    for act in actions(21, 3):
+        a, b = with_goal.step(act), without.step(act)
+        assert np.array_equal(a.rgb, b.rgb) and a.info == b.info
+    with_goal.close()
+    without.close()
