@@ -1,0 +1,118 @@
+"""The serving engine: a loaded DMVFN-Act, input checks, and one model call at a time.
+
+No web framework here: the app turns :class:`RequestError` into problem+json and runs
+:meth:`Engine.predict` in a worker thread, so the event loop keeps answering health checks.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from services.common.schemas import ACTION_DIM
+from services.predictor import checkpoint
+from services.predictor.model import ROUTE_MODES, DMVFNAct, parameter_count
+
+
+class RequestError(ValueError):
+    """An input the model cannot take; ``status`` is the HTTP status to answer with."""
+
+    def __init__(self, status: int, detail: str) -> None:
+        super().__init__(detail)
+        self.status = status
+        self.detail = detail
+
+
+@dataclass
+class Engine:
+    model: DMVFNAct
+    meta: dict[str, Any]
+    weights: Path
+    threads: int = 2
+    max_frames: int = 2048
+    mode: str = "routed"
+    chunk: int = 16
+    sha256: str = ""
+    metrics: dict[str, Any] = field(default_factory=dict)
+    _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.mode not in ROUTE_MODES:
+            raise ValueError(f"mode must be one of {sorted(ROUTE_MODES)}, got {self.mode!r}")
+        torch.set_num_threads(self.threads)
+
+    @classmethod
+    def load(cls, weights: Path, **kw: Any) -> Engine:
+        model, meta = checkpoint.load_model(weights)
+        metrics_path = weights.with_suffix(".metrics.json")
+        metrics = json.loads(metrics_path.read_text()) if metrics_path.exists() else {}
+        return cls(
+            model, meta, weights, sha256=checkpoint.sha256_file(weights), metrics=metrics, **kw
+        )
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        h, w = self.model.config.image_size
+        return int(h), int(w)
+
+    def check(self, frames: np.ndarray, past: np.ndarray, actions: np.ndarray) -> None:
+        """Shapes beyond what the codec spec checks: resolution, N×T limit, non-empty."""
+        h, w = self.image_size
+        if frames.shape != (2, h, w, 3):
+            raise RequestError(
+                422,
+                f"frames: expected shape 2×{h}×{w}×3 (the model's resolution), got {frames.shape}",
+            )
+        if past.shape != (2, ACTION_DIM):
+            raise RequestError(422, f"past_actions: expected shape 2×7, got {past.shape}")
+        if actions.ndim != 3 or actions.shape[2] != ACTION_DIM:
+            raise RequestError(422, f"actions: expected shape N×T×7, got {actions.shape}")
+        n, t = actions.shape[:2]
+        if n < 1 or t < 1:
+            raise RequestError(422, f"actions: N and T must be at least 1, got {n}×{t}")
+        if n * t > self.max_frames:
+            raise RequestError(
+                413, f"N×T = {n}×{t} = {n * t} frames exceeds the limit of {self.max_frames}"
+            )
+
+    def predict(self, frames: np.ndarray, past: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """uint8 [2, H, W, 3], float32 [2, 7], float32 [N, T, 7] → uint8 [N, T, H, W, 3]."""
+        self.check(frames, past, actions)
+        x = torch.from_numpy(np.ascontiguousarray(frames)).permute(0, 3, 1, 2).float() / 255.0
+        pa = torch.from_numpy(np.ascontiguousarray(past, np.float32))
+        acts = torch.from_numpy(np.ascontiguousarray(actions, np.float32))
+        with self._lock:  # one rollout at a time: the threads are the model's, not the callers'
+            video = self.model.rollout(x, pa, acts, self.mode, self.chunk)
+        out = (video.permute(0, 1, 3, 4, 2) * 255.0).round_().clamp_(0, 255).to(torch.uint8)
+        return out.numpy()
+
+    def timed_predict(
+        self, frames: np.ndarray, past: np.ndarray, actions: np.ndarray
+    ) -> tuple[np.ndarray, float]:
+        t0 = time.perf_counter()
+        out = self.predict(frames, past, actions)
+        return out, (time.perf_counter() - t0) * 1000.0
+
+    def info(self) -> dict[str, Any]:
+        cfg = self.model.config
+        return {
+            "config_name": cfg.name,
+            "widths": list(cfg.widths),
+            "scales": list(cfg.scales),
+            "parameters": parameter_count(self.model),
+            "image_size": list(self.image_size),
+            "mode": self.mode,
+            "threads": self.threads,
+            "max_frames": self.max_frames,
+            "checkpoint": self.weights.name,
+            "checkpoint_sha256": self.sha256,
+            "training": dict(self.meta.get("training", {})),
+            "metrics": self.metrics,
+        }
