@@ -84,6 +84,12 @@ def test_pixel_and_depth_unproject_onto_the_object() -> None:
     pts = cam.unproject(np.stack([cols, rows], -1), frame.depth[rows, cols])
     # every pixel of the cube lands on the 4 cm cube (within 1 cm)
     assert np.all(np.abs(pts - cube).max(axis=1) < 0.02 + 0.01)
+    # the pixel where the centre of the cube's top face projects gives back that point
+    top = cube + np.array([0.0, 0.0, 0.02])
+    (u, v), _ = cam.project(top)
+    i, j = round(float(u)), round(float(v))
+    back = cam.unproject(np.array([i, j]), frame.depth[j, i])
+    assert np.linalg.norm(back - top) < 0.01
     # and the cube's true centre projects inside its box
     uv, z = cam.project(cube)
     box = env.ground_truth_boxes()["cube"]
