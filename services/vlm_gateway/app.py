@@ -24,7 +24,7 @@ from services.common.gateway_api import (
 from services.common.schemas import Problem
 from services.common.service import create_service_app
 from services.common.settings import ServiceURLs
-from services.vlm_gateway.cache import LRUStore, RedisStore, Store
+from services.vlm_gateway.cache import LRUStore, RedisStore, Store, TieredStore
 from services.vlm_gateway.gateway import Gateway
 from services.vlm_gateway.settings import GatewaySettings
 
@@ -110,7 +110,9 @@ def create_app(settings: GatewaySettings | None = None, redis_url: str | None = 
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         store: Store
         if url:
-            store = RedisStore(url, settings.redis_timeout_s, on_error=lambda op: errors(op))
+            shared = RedisStore(url, settings.redis_timeout_s, on_error=lambda op: errors(op))
+            l1 = settings.cache_l1_entries
+            store = TieredStore(shared, l1) if l1 else shared
         else:
             store = LRUStore(settings.cache_lru_entries)
         holder["store"] = store

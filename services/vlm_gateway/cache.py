@@ -119,12 +119,21 @@ class RedisStore:
         self._on_error(op)
 
     async def get(self, key: str) -> bytes | None:
+        return (await self.get_with_ttl(key))[0]
+
+    async def get_with_ttl(self, key: str) -> tuple[bytes | None, float]:
+        """(value, seconds it has left), in one round trip."""
         try:
-            value = await self._redis.get(key)
+            async with self._redis.pipeline(transaction=False) as pipe:
+                pipe.get(key)
+                pipe.pttl(key)
+                value, ttl_ms = await pipe.execute()
         except (RedisError, OSError) as e:
             self._failed("get", e)
-            return None
-        return value if isinstance(value, bytes) else None
+            return None, 0.0
+        if not isinstance(value, bytes):
+            return None, 0.0
+        return value, max(0.0, float(ttl_ms) / 1000.0)
 
     async def set(self, key: str, value: bytes, ttl_s: float) -> None:
         try:
@@ -164,6 +173,48 @@ class RedisStore:
 
     async def aclose(self) -> None:
         await self._redis.aclose()
+
+
+class TieredStore:
+    """Redis behind a small in-process LRU: a replica's repeated hits skip the round trip.
+
+    Entries copied from Redis keep the expiry Redis gives them, so TTLs hold; locks, pings and
+    writes go to Redis (writes to both)."""
+
+    kind = "redis"
+
+    def __init__(self, redis_store: RedisStore, l1_entries: int = 1024) -> None:
+        self.l1 = LRUStore(l1_entries)
+        self.l2 = redis_store
+
+    async def get(self, key: str) -> bytes | None:
+        value = await self.l1.get(key)
+        if value is not None:
+            return value
+        value, ttl_s = await self.l2.get_with_ttl(key)
+        if value is not None and ttl_s > 0:
+            await self.l1.set(key, value, ttl_s)
+        return value
+
+    async def set(self, key: str, value: bytes, ttl_s: float) -> None:
+        await self.l1.set(key, value, ttl_s)
+        await self.l2.set(key, value, ttl_s)
+
+    async def ping(self) -> str | None:
+        return await self.l2.ping()
+
+    async def try_lock(self, key: str, lease_s: float) -> bool | None:
+        return await self.l2.try_lock(key, lease_s)
+
+    async def unlock(self, key: str) -> None:
+        await self.l2.unlock(key)
+
+    async def has_lock(self, key: str) -> bool:
+        return await self.l2.has_lock(key)
+
+    async def aclose(self) -> None:
+        await self.l1.aclose()
+        await self.l2.aclose()
 
 
 class SingleFlightCache:

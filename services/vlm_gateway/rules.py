@@ -234,14 +234,14 @@ def _offset_3d(
         # come to the far side of the object from the destination, then push
         obj = s.centres[task.target]
         target = obj - line * p.approach_m
-        delta = target - ee
+        delta: np.ndarray = target - ee
         if float(np.hypot(delta[0], delta[1])) > p.grasp_m:
             delta[2] += p.hover_m  # travel above, descend behind the object
         return delta
     goal = s.centres.get(goal_name)
     if goal is None:
         return None
-    delta = goal - ee
+    delta = np.asarray(goal - ee)
     if task.verb in ("pick", "place") and float(np.hypot(delta[0], delta[1])) > p.near_m:
         delta[2] += p.hover_m  # travel above the target, descend once over it
     return delta

@@ -42,6 +42,9 @@ class GatewaySettings(ServiceSettings):
     cache_ttl_s: float = Field(default=3600.0, gt=0)
     cache_namespace: str = Field(default="vlmgw:v1", min_length=1)
     cache_lru_entries: int = Field(default=4096, ge=1)
+    cache_l1_entries: int = Field(
+        default=1024, ge=0, description="in-process LRU in front of Redis (0: none)"
+    )
     redis_timeout_s: float = Field(default=0.25, gt=0)
 
     # input limits (413 beyond the size limits, 422 for what does not decode or is too long)

@@ -101,6 +101,20 @@ async def test_ttl_expiry(fake: tuple[FakeOpenAI, str], namespace: str) -> None:
 
 
 @needs_redis
+async def test_entries_copied_from_redis_keep_their_expiry(
+    fake: tuple[FakeOpenAI, str], namespace: str
+) -> None:
+    f, url = fake
+    s = _settings(url, namespace, cache_ttl_s=0.4)
+    async with gateway(s, REDIS_URL) as (_, a), gateway(s, REDIS_URL) as (_, b):
+        assert (await a.post("/v1/direction", json=request(IMAGE))).json()["cache"] == "miss"
+        assert (await b.post("/v1/direction", json=request(IMAGE))).json()["cache"] == "hit"
+        await asyncio.sleep(0.55)
+        assert (await b.post("/v1/direction", json=request(IMAGE))).json()["cache"] == "miss"
+    assert f.calls == 2
+
+
+@needs_redis
 async def test_no_store_and_no_cache(fake: tuple[FakeOpenAI, str], namespace: str) -> None:
     f, url = fake
     async with gateway(_settings(url, namespace), REDIS_URL) as (_, client):
@@ -176,7 +190,7 @@ async def throwaway_redis() -> AsyncIterator[tuple[str, subprocess.Popen[bytes]]
 
 
 @pytest.mark.skipif(shutil.which("redis-server") is None, reason="no redis-server binary")
-async def test_redis_killed_mid_run_keeps_answering_uncached(fake: tuple[FakeOpenAI, str]) -> None:
+async def test_redis_killed_mid_run_keeps_answering(fake: tuple[FakeOpenAI, str]) -> None:
     f, url = fake
     async with (
         throwaway_redis() as (rurl, proc),
@@ -186,11 +200,14 @@ async def test_redis_killed_mid_run_keeps_answering_uncached(fake: tuple[FakeOpe
         assert (await client.post("/v1/direction", json=request(IMAGE))).json()["cache"] == "hit"
         proc.kill()
         proc.wait(timeout=5)
-        for _ in range(2):
-            r = await client.post("/v1/direction", json=request(IMAGE))
-            assert r.status_code == 200 and r.json()["cache"] == "miss"
-        assert f.calls == 3
-        assert metric(app, "gateway_cache_errors_total", op="get") >= 2
+        r = await client.post("/v1/direction", json=request(IMAGE))
+        assert r.status_code == 200 and r.json()["cache"] == "hit"  # this replica's L1
+        r = await client.post("/v1/direction", json=request(OTHER))
+        assert r.status_code == 200 and r.json()["cache"] == "miss" and f.calls == 2
+        r = await client.post("/v1/direction", json=request(OTHER))  # degraded to in-process
+        assert r.status_code == 200 and r.json()["cache"] == "hit" and f.calls == 2
+        assert metric(app, "gateway_cache_errors_total", op="get") >= 1
+        assert metric(app, "gateway_cache_errors_total", op="set") >= 1
         ready = await client.get("/readyz")
         assert ready.status_code == 200
         assert ready.json()["checks"] == {"cache_redis_unreachable_serving_uncached": "ok"}
