@@ -283,15 +283,26 @@ def main() -> None:
     ap.add_argument("--port", type=int, default=18190)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--episodes", type=int, default=10)
+    ap.add_argument(
+        "--parts", default="hits,latency,accuracy,subgoal,direction", help="what to measure"
+    )
     args = ap.parse_args()
-    cache_hit_latency(args.port, args.hits, None)
-    redis_url = os.environ.get("REDIS_URL", "redis://127.0.0.1:6379/0")
-    if redis_reachable(redis_url):
-        cache_hit_latency(args.port + 1, args.hits, redis_url)
-    asyncio.run(local_latency(args.repeats))
-    asyncio.run(accuracy(args.scenes, args.seed))
-    asyncio.run(sub_goal_agreement(args.episodes))
-    asyncio.run(direction_agreement(max(2, args.episodes // 2)))
+    parts = set(args.parts.split(","))
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+    print(f"machine: {os.cpu_count()} CPUs, load average {load} (latencies scale with it)")
+    if "hits" in parts:
+        cache_hit_latency(args.port, args.hits, None)
+        redis_url = os.environ.get("REDIS_URL", "redis://127.0.0.1:6379/0")
+        if redis_reachable(redis_url):
+            cache_hit_latency(args.port + 1, args.hits, redis_url)
+    if "latency" in parts:
+        asyncio.run(local_latency(args.repeats))
+    if "accuracy" in parts:
+        asyncio.run(accuracy(args.scenes, args.seed))
+    if "subgoal" in parts:
+        asyncio.run(sub_goal_agreement(args.episodes))
+    if "direction" in parts:
+        asyncio.run(direction_agreement(max(2, args.episodes // 2)))
 
 
 if __name__ == "__main__":
