@@ -103,7 +103,7 @@ def create_app(settings: GatewaySettings | None = None, redis_url: str | None = 
             return "not started"
         reason = await store.ping()
         # the check's name says which cache serves; Redis down is degraded, still ready
-        cache.__name__ = f"cache_{store.kind}" + ("_unreachable_serving_uncached" if reason else "")
+        cache.__name__ = f"cache_{store.kind}" + ("_unreachable_degraded" if reason else "")
         return None
 
     @asynccontextmanager

@@ -210,7 +210,7 @@ async def test_redis_killed_mid_run_keeps_answering(fake: tuple[FakeOpenAI, str]
         assert metric(app, "gateway_cache_errors_total", op="set") >= 1
         ready = await client.get("/readyz")
         assert ready.status_code == 200
-        assert ready.json()["checks"] == {"cache_redis_unreachable_serving_uncached": "ok"}
+        assert ready.json()["checks"] == {"cache_redis_unreachable_degraded": "ok"}
 
 
 async def test_in_process_cache_and_typed_client(image_b64: str) -> None:
