@@ -1,9 +1,10 @@
 """3-D grounding of image boxes: the paper's ``T c(·)`` (Eqs. for P_init, P_end), made robust.
 
 A box's centre pixel may fall on a depth hole, on the background or on an object's edge, so the
-point of a box is computed from *all* its pixels' 3-D points: invalid depths are dropped, points
-on the table plane are dropped when the object stands out of it, and the object's position and
-axis-aligned extent come from robust statistics (trimmed percentiles) of what is left.
+point of a box is computed from *all* its pixels' 3-D points: invalid depths are dropped, so are
+points of the robot's hand and arm, points floating above a gap in height (whatever hovers over
+the object), and points on the table plane when the object stands out of it; the object's
+position and axis-aligned extent come from trimmed percentiles of what is left.
 """
 
 from __future__ import annotations
@@ -20,6 +21,8 @@ MIN_POINTS = 3
 ROBOT_RADIUS_M = 0.1  # the hand (about 20 cm wide) and the arm around the base–hand line
 ROBOT_ABOVE_M = 0.02  # points this far above the end-effector point belong to the hand
 FINGERTIP_BELOW_M = 0.015  # the fingertips reach this far below the end-effector point
+BELOW_TABLE_M = 0.01
+Z_GAP_M = 0.025  # a gap in height this large separates an object from what hovers over it
 HAND_HIGH_M = 0.06  # above this the fingers cannot be told from objects on the table by height
 
 
@@ -81,6 +84,22 @@ def robot_points(pts: np.ndarray, ee: np.ndarray) -> np.ndarray:
     return np.asarray((off < ROBOT_RADIUS_M) & (pts[:, 2] > ee[2] + ROBOT_ABOVE_M))
 
 
+def resting_on_table(pts: np.ndarray, table_z: float) -> np.ndarray:
+    """The points connected to the table in height: whatever floats above a gap of more than
+    ``Z_GAP_M`` (an arm link, a held object over a plate) is not the object resting there, and
+    what lies below the table top is the floor (or an object that has fallen off)."""
+    pts = pts[pts[:, 2] > table_z - BELOW_TABLE_M]  # the floor beyond the table's edge
+    if len(pts) == 0:
+        return pts
+    z = np.sort(pts[:, 2])
+    if z[0] > table_z + Z_GAP_M:  # nothing of it near the table: leave it to the caller
+        return pts
+    gaps = np.nonzero(np.diff(z) > Z_GAP_M)[0]
+    if len(gaps) == 0:
+        return pts
+    return pts[pts[:, 2] <= z[gaps[0]] + 1e-9]
+
+
 def ground_box(
     box: Box,
     depth: np.ndarray,
@@ -109,6 +128,10 @@ def ground_box(
         pts = pts[~drop]
     if len(pts) < MIN_POINTS:
         raise GroundingError(f"box {box.label or '?'} has fewer than {MIN_POINTS} valid depths")
+    if table_z is not None:
+        pts = resting_on_table(pts, table_z)
+        if len(pts) < MIN_POINTS:
+            raise GroundingError(f"box {box.label or '?'} has no points on the table")
     flat_z = None
     if table_z is not None:
         raised = pts[:, 2] > table_z + above_table_m

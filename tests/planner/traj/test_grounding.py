@@ -72,12 +72,36 @@ def test_board_with_a_block_on_it_keeps_the_board_footprint_and_height() -> None
 
 def test_hand_above_the_object_is_not_part_of_it() -> None:
     cam = camera(W, H)
-    hand = (np.array([0.49, -0.04, 0.11]), np.array([0.53, 0.0, 0.16]))
+    hand = (np.array([0.49, -0.04, 0.09]), np.array([0.53, 0.0, 0.16]))  # 1 cm above it
     depth = render_depth(cam, W, H, [(LO, HI), hand])
     box = project_box(cam, LO, HI)
     box = Box(x1=box.x1, y1=box.y1 - 8, x2=box.x2, y2=box.y2)  # the box reaches up to the hand
-    ee = np.array([0.51, -0.02, 0.085])
+    ee = np.array([0.51, -0.02, 0.07])
     with_hand = ground_box(box, depth, cam, table_z=TABLE_Z)
     obj = ground_box(box, depth, cam, table_z=TABLE_Z, robot_ee=ee)
     assert with_hand.hi[2] > 0.1
     assert abs(obj.hi[2] - HI[2]) < 0.01
+
+
+def test_what_floats_above_an_object_is_not_part_of_it() -> None:
+    cam = camera(W, H)
+    plate = (np.array([0.45, -0.07, 0.0]), np.array([0.6, 0.07, 0.012]))
+    arm = (np.array([0.48, -0.02, 0.2]), np.array([0.56, 0.02, 0.3]))  # a link far above it
+    depth = render_depth(cam, W, H, [plate, arm])
+    box = project_box(cam, *plate, "plate")
+    box = Box(x1=box.x1, y1=box.y1 - 20, x2=box.x2, y2=box.y2)  # the box takes the link in
+    obj = ground_box(box, depth, cam, table_z=TABLE_Z)
+    assert obj.hi[2] < 0.02
+    assert np.allclose(obj.center[:2], [0.525, 0.0], atol=0.01)
+
+
+def test_floor_beyond_the_table_edge_is_not_the_object() -> None:
+    cam = camera(W, H)
+    depth = render_depth(cam, W, H, [(LO, HI)])
+    box = project_box(cam, LO, HI, "cube")
+    floored = depth.copy()
+    v = int(box.y2)
+    floored[v - 2 : v + 1] *= 1.6  # the bottom rows see far past the table, down to the floor
+    obj = ground_box(box, floored, cam, table_z=TABLE_Z)
+    assert obj.lo[2] >= TABLE_Z - 1e-6 and abs(obj.hi[2] - HI[2]) < 0.01
+    assert np.allclose(obj.center[:2], (LO[:2] + HI[:2]) / 2, atol=0.015)
