@@ -267,13 +267,16 @@ async def switch(gw: Gateway, spec: Spec, p: Prepared) -> Body:
     """φD (Eq. 14): w_D."""
     if spec.reasoner is not None:
         return _from_answer(await gw.backend(spec.reasoner).ask("switch", p, prompt_values(gw, p)))
-    loc_result, loc, _ = await _rules_localize(gw, spec, p)
-    _, subtasks = _plan(gw, p)
-    w, why = rules.switch_weight(subtasks, loc_result.subtask_index, p.goal is not None)
+    if p.goal is not None and not parse_instruction(p.req.instruction, gw.vocab, p.req.task)[1]:
+        w, why, model = 1.0, "goal image only: the pixel cost is the one guide", "rules"
+    else:
+        loc_result, loc, _ = await _rules_localize(gw, spec, p)
+        _, subtasks = _plan(gw, p)
+        w, why = rules.switch_weight(subtasks, loc_result.subtask_index, p.goal is not None)
+        model = loc.model
     result = SwitchResult(w_D=w, reason=why)
-    return _body(
-        result, orjson.dumps({"w_D": w, "reason": why}).decode(), loc.model, RULES_ID, RULES_VERSION
-    )
+    raw = orjson.dumps({"w_D": w, "reason": why}).decode()
+    return _body(result, raw, model, RULES_ID, RULES_VERSION)
 
 
 @handler("decompose")

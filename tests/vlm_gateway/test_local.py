@@ -218,6 +218,14 @@ async def test_interference_lists_the_other_objects() -> None:
     assert [b["label"] for b in res["interference"]] == ["upright_block"]
 
 
+async def test_switch_with_a_goal_image_and_no_instruction(image_b64: str) -> None:
+    async with gateway() as (_, client):
+        r = await client.post("/v1/switch", json={"image": image_b64, "goal_image": image_b64})
+        assert r.status_code == 200 and r.json()["result"]["w_D"] == 1.0
+        r = await client.post("/v1/switch", json={"image": image_b64})
+        assert r.status_code == 422
+
+
 async def test_oracle_backend_uses_the_given_boxes(image_b64: str) -> None:
     boxes = {
         "gripper": {"x1": 1, "y1": 2, "x2": 3, "y2": 4},
