@@ -95,9 +95,11 @@ def resting_on_table(pts: np.ndarray, table_z: float) -> np.ndarray:
     if z[0] > table_z + Z_GAP_M:  # nothing of it near the table: leave it to the caller
         return pts
     gaps = np.nonzero(np.diff(z) > Z_GAP_M)[0]
-    if len(gaps) == 0:
+    # cut only when what lies below the gap is most of the box: else the box is an object whose
+    # lower part is hidden, standing on the table seen around it
+    if len(gaps) == 0 or gaps[0] + 1 < 0.5 * len(z):
         return pts
-    return pts[pts[:, 2] <= z[gaps[0]] + 1e-9]
+    return np.asarray(pts[pts[:, 2] <= z[gaps[0]] + 1e-9])
 
 
 def ground_box(
