@@ -183,6 +183,17 @@ async def _rules_localize(
     return result, loc, state
 
 
+def _match_subtask(gw: Gateway, p: Prepared, said: str) -> tuple[int, list[SubTask]]:
+    """Which parsed sub-task a reasoner's "current sub-task" text names (0 when unsure)."""
+    _, plan = parse_instruction(p.req.instruction, gw.vocab, p.req.task)
+    cls = gw.vocab.resolve(said, tuple(gw.vocab.classes))
+    low = said.lower()
+    for i, t in enumerate(plan):
+        if t.verb in low and cls in (t.target, t.destination):
+            return i, plan
+    return 0, plan
+
+
 @handler("localize")
 async def localize(gw: Gateway, spec: Spec, p: Prepared) -> Body:
     """φC (Eq. 10): e_t, s_t, I_t."""
@@ -197,13 +208,16 @@ async def localize(gw: Gateway, spec: Spec, p: Prepared) -> Body:
         assert isinstance(out, LocalizeOut) and isinstance(reasoner, OpenAIBackend)
         ee = reasoner.box(out.end_effector, p.size, GRIPPER) if out.end_effector else None
         sg = reasoner.box(out.sub_goal, p.size) if out.sub_goal else None
+        index, plan = _match_subtask(gw, p, out.current_subtask)
         result = LocalizeResult(
             end_effector=ee,
             sub_goal=sg,
             sub_goal_name=sg.label if sg else "",
             interference=[reasoner.box(b, p.size) for b in out.interference],
-            subtask_index=0,
-            num_subtasks=1,
+            subtask_index=index,
+            subtask=plan[index] if plan else None,
+            num_subtasks=max(1, len(plan)),
+            missing=[n for n, b in (("end_effector", ee), ("sub_goal", sg)) if b is None],
         )
         return _body(result, a.raw, a.model, a.prompt_id, a.prompt_version)
     a = await reasoner.ask("name_targets", p, values)

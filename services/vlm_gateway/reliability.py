@@ -7,6 +7,7 @@ Not retried: other 4xx, and 429 ``insufficient_quota`` (waiting does not buy cre
 from __future__ import annotations
 
 import asyncio
+import logging
 import random
 import time
 from collections.abc import Awaitable, Callable
@@ -17,6 +18,7 @@ from typing import TypeVar
 import httpx
 
 T = TypeVar("T")
+log = logging.getLogger(__name__)
 
 
 class UpstreamError(Exception):
@@ -173,7 +175,13 @@ async def call_with_retries(
                 raise
             if on_retry is not None:
                 on_retry(err)
-            await asyncio.sleep(policy.delay_s(attempt, err))
+            delay = policy.delay_s(attempt, err)
+            log.warning(
+                "upstream call failed; retrying",
+                extra={"upstream": breaker.name, "kind": err.kind, "attempt": attempt + 1,
+                       "delay_s": round(delay, 3)},
+            )  # fmt: skip
+            await asyncio.sleep(delay)
             attempt += 1
         else:
             breaker.success()

@@ -236,10 +236,21 @@ async def test_fallback_backend_answers_and_is_not_cached(fake: tuple[FakeOpenAI
 
 
 async def test_every_endpoint_through_openai(fake: tuple[FakeOpenAI, str]) -> None:
-    _f, url = fake
+    f, url = fake
     async with gateway(settings(url)) as (_, client):
         r = await client.post("/v1/localize", json=request(IMAGE))
         assert r.json()["result"]["sub_goal"]["x1"] == 20 and r.json()["prompt_id"] == "localize"
+        said = {
+            "current_subtask": "place the cube in the bowl",
+            "end_effector": None,
+            "sub_goal": {"label": "bowl", "bbox": [80, 60, 109, 89]},
+            "interference": [],
+        }
+        f.script = [Reply(body=completion(json.dumps(said)))]
+        r = await client.post("/v1/localize", json=request(IMAGE, achieved=["pick cube"]))
+        res = r.json()["result"]
+        assert res["subtask_index"] == 1 and res["subtask"]["verb"] == "place"
+        assert res["num_subtasks"] == 2 and res["missing"] == ["end_effector"]
         r = await client.post("/v1/switch", json=request(IMAGE, goal_image=IMAGE))
         assert r.json()["result"]["w_D"] == 0.5
         r = await client.post("/v1/decompose", json={"instruction": "pick up the cube"})
