@@ -167,6 +167,18 @@ async def run_episode(
     }
 
 
+async def safe_episode(
+    task: str, seed: int, cfg: TrajConfig, gw: GatewayClient, size: int
+) -> dict[str, Any]:
+    """An episode; a planner exception counts as a failure and is printed (never hidden)."""
+    try:
+        return await run_episode(task, seed, cfg, gw, size)
+    except Exception as e:
+        print(f"    {task} seed {seed}: {type(e).__name__}: {e}", flush=True)
+        return {"success": False, "interference_moved": False, "steps": 0, "plans": 0,
+                "wall_s": 0.0, "plan_ms": 0.0, "progress": 0.0}  # fmt: skip
+
+
 async def success_bench(tasks: list[str], seeds: list[int], cfg: TrajConfig, size: int) -> None:
     changed = cfg.model_dump(exclude_defaults=True, exclude={"trace_picture"})
     print(
@@ -177,7 +189,7 @@ async def success_bench(tasks: list[str], seeds: list[int], cfg: TrajConfig, siz
     )
     async with local_gateway() as gw:
         for task in tasks:
-            rows = [await run_episode(task, s, cfg, gw, size) for s in seeds]
+            rows = [await safe_episode(task, s, cfg, gw, size) for s in seeds]
             ok = sum(r["success"] for r in rows)
             moved = sum(r["interference_moved"] for r in rows)
             failed = [s for s, r in zip(seeds, rows, strict=True) if not r["success"]]

@@ -8,6 +8,7 @@ from services.planner.traj.grounding import GroundedObject
 
 OFF_TABLE = "off_table"
 PUSH_OVERSHOOT_M = 0.05  # off-table pushes end this far past the edge
+MIN_TOOL_HALF_M = 0.015  # a held tool's footprint is taken as at least this (half side)
 
 
 def region_point(d: GroundedObject, region: str) -> np.ndarray:
@@ -62,6 +63,7 @@ def off_table_goal(
 
 def sweep_points(s: GroundedObject, tool_half: np.ndarray) -> np.ndarray:
     """Passes along y across the surface, spaced by the tool's length along x: (2·passes, 2)."""
+    tool_half = np.maximum(np.asarray(tool_half, float), MIN_TOOL_HALF_M)  # a half-seen tool
     span_x = float(s.hi[0] - s.lo[0])
     passes = max(1, int(np.ceil(span_x / (1.8 * float(tool_half[0])) - 1e-6)))
     xs = (

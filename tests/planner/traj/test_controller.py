@@ -141,3 +141,10 @@ def test_sweep_covers_the_surface_with_the_tool() -> None:
     assert pts[:, 1].min() < -0.06 - 0.025 and pts[:, 1].max() > 0.06 + 0.025
     wide = obj("spill", [0.55, 0.0, 0.001], [0.12, 0.06, 0.001])
     assert len(sweep_points(wide, np.array([0.05, 0.025, 0.01]))) == 6
+
+
+def test_sweep_with_a_degenerate_tool_extent_still_covers_the_surface() -> None:
+    spill = obj("spill", [0.55, 0.0, 0.001], [0.045, 0.06, 0.001])
+    pts = sweep_points(spill, np.zeros(3))  # the tool was barely seen when it was picked
+    assert np.isfinite(pts).all() and len(pts) >= 2
+    assert pts[:, 1].min() < -0.06 and pts[:, 1].max() > 0.06
