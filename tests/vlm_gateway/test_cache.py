@@ -15,7 +15,7 @@ from typing import Any
 import pytest
 import redis
 
-from services.common.gateway_api import GatewayClient, LocalizeRequest
+from services.common.gateway_api import GatewayClient, GatewayError, LocalizeRequest
 from services.vlm_gateway.cache import LRUStore, SingleFlightCache
 from services.vlm_gateway.settings import GatewaySettings
 from tests.vlm_gateway.conftest import gateway, metric, png, request, scene_image
@@ -224,6 +224,9 @@ async def test_in_process_cache_and_typed_client(image_b64: str) -> None:
             a = await gw.localize(req)
             b = await gw.localize(req)
             c = await gw.localize(req, cache="no-store")
+            with pytest.raises(GatewayError) as err:
+                await gw.localize(req.model_copy(update={"image": "bm90IGEgcG5n"}))
+        assert err.value.status == 422 and "not a PNG" in err.value.body["detail"]
         assert (a.cache, b.cache, c.cache) == ("miss", "hit", "miss")
         assert a.result == b.result and a.result.sub_goal_name == "cube"
         assert app.state.gateway.store.kind == "in-process"
