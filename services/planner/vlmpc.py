@@ -191,79 +191,88 @@ class VLMPC:
             frames = np.stack([resize_rgb(f, size) for f in flat]).reshape(n, t, size, size, 3)
         return frames
 
+    def _sampling_mean(
+        self, answers: dict[str, Any], state: dict[str, Any]
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """(μ_t, μ_VLM, μ_sub) — Eqs. 1-3, or μ = 0 with a 50/50 gripper for ``-rs``."""
+        s = self.settings
+        if self.variant.mean == "zero":
+            mu = torch.zeros(7)
+            mu[cs.GRIPPER] = 0.5
+            return mu, torch.zeros(7), None
+        direction = torch.tensor(answers["direction"].result.as_list(), dtype=torch.float32)
+        mu_v = cs.mu_vlm(direction, s.w_m, s.w_r)
+        prev = state.get("mu_sub")
+        mu_sub = torch.tensor(prev, dtype=torch.float32) if prev is not None else None
+        return cs.blend_mean(mu_v, mu_sub, s.w_vlm, s.w_sub), mu_v, mu_sub
+
+    def _vlm_cost(
+        self,
+        loc: LocalizeResult,
+        rgb_shape: tuple[int, ...],
+        o_t: np.ndarray,
+        frames: torch.Tensor,
+        timings: dict[str, float],
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Track e_t, s_t, I_t through the predictions (Eq. 11) → (C_VLM [N] (Eq. 12), boxes)."""
+        s, size = self.settings, self.settings.image_size
+        assert loc.end_effector is not None and loc.sub_goal is not None
+        sx, sy = size / rgb_shape[1], size / rgb_shape[0]
+        named = [(loc.end_effector, "gripper"), (loc.sub_goal, loc.sub_goal_name)]
+        named += [(b, b.label) for b in loc.interference]
+        boxes = torch.tensor([scale_box(b, sx, sy) for b, _ in named], dtype=torch.float32)
+        colours = [label_colour(lbl) or label_colour(b.label) for b, lbl in named]
+        t0 = time.perf_counter()
+        cfg = TrackerConfig(
+            method=s.tracker,
+            window_px=s.tracker_window_px,
+            max_px_per_step=s.tracker_max_px_per_step,
+            colour_weight=s.tracker_colour_weight,
+            stride=s.tracker_stride,
+        )
+        tracked = track_boxes(torch.from_numpy(o_t), frames, boxes, colours, cfg)
+        t1 = time.perf_counter()
+        c = centres(tracked)  # [K, N, T, 2]: e, s, then the interference objects
+        radius = s.interference_radius_px * size / 64.0
+        cost = vlm_cost(c[0], c[1], c[2:].permute(1, 2, 0, 3), s.interference_weight, radius)
+        timings["tracking_ms"] = (t1 - t0) * 1000.0
+        timings["vlm_cost_ms"] = (time.perf_counter() - t1) * 1000.0
+        return cost, tracked
+
     async def step(self, ctx: EpisodeContext) -> StepDecision:
         s, timings = self.settings, dict[str, float]()
         t_start = time.perf_counter()
         answers = await self._ask_vlm(ctx, timings)
         t0 = time.perf_counter()
-        # Eqs. 1-3: the sampling mean
-        if self.variant.mean == "vlm":
-            direction = torch.tensor(answers["direction"].result.as_list(), dtype=torch.float32)
-            mu_v = cs.mu_vlm(direction, s.w_m, s.w_r)
-            prev = ctx.state.get("mu_sub")
-            mu_sub = torch.tensor(prev, dtype=torch.float32) if prev is not None else None
-            mu = cs.blend_mean(mu_v, mu_sub, s.w_vlm, s.w_sub)
-        else:
-            mu_v, mu_sub = torch.zeros(7), None
-            mu = torch.zeros(7)
-            mu[cs.GRIPPER] = 0.5
-        gen = torch.Generator().manual_seed(ctx.seed)
-        seq = cs.sample_sequences(mu, self.sampling_config(), gen)
+        mu, mu_v, mu_sub = self._sampling_mean(answers, ctx.state)
+        seq = cs.sample_sequences(
+            mu, self.sampling_config(), torch.Generator().manual_seed(ctx.seed)
+        )
         timings["sampling_ms"] = (time.perf_counter() - t0) * 1000.0
-        size = s.image_size
-        o_t = resize_rgb(ctx.rgb, size)
-        frames = await self._predict(ctx, seq, o_t, timings)
+        o_t = resize_rgb(ctx.rgb, s.image_size)
+        frames = torch.from_numpy(await self._predict(ctx, seq, o_t, timings))
         # hierarchical cost (§3.3)
         t0 = time.perf_counter()
-        frames_t = torch.from_numpy(frames)
         c_pixel = None
         if ctx.goal is not None and self.variant.costs in ("switch", "pixel"):
-            c_pixel = pixel_cost(frames_t, torch.from_numpy(resize_rgb(ctx.goal, size)))
+            c_pixel = pixel_cost(frames, torch.from_numpy(resize_rgb(ctx.goal, s.image_size)))
         timings["pixel_cost_ms"] = (time.perf_counter() - t0) * 1000.0
-        c_vlm, tracked, overlays = None, None, []
+        c_vlm, tracked, overlays, remembered = None, None, [], False
         loc: LocalizeResult | None = answers["localize"].result if "localize" in answers else None
-        remembered = False
         if loc is not None:
             loc, remembered = remember_sub_goal(loc, ctx.state)
             overlays = [b for b in [loc.end_effector, loc.sub_goal, *loc.interference] if b]
-        if loc is not None and loc.end_effector is not None and loc.sub_goal is not None:
-            h, w = ctx.rgb.shape[:2]
-            sx, sy = size / w, size / h
-            named = [(loc.end_effector, "gripper"), (loc.sub_goal, loc.sub_goal_name)]
-            named += [(b, b.label) for b in loc.interference]
-            boxes = torch.tensor([scale_box(b, sx, sy) for b, _ in named], dtype=torch.float32)
-            colours = [label_colour(lbl) or label_colour(b.label) for b, lbl in named]
-            t0 = time.perf_counter()
-            cfg = TrackerConfig(
-                method=s.tracker,
-                window_px=s.tracker_window_px,
-                max_px_per_step=s.tracker_max_px_per_step,
-                colour_weight=s.tracker_colour_weight,
-                stride=s.tracker_stride,
-            )
-            tracked = track_boxes(torch.from_numpy(o_t), frames_t, boxes, colours, cfg)
-            timings["tracking_ms"] = (time.perf_counter() - t0) * 1000.0
-            t0 = time.perf_counter()
-            c = centres(tracked)  # [K, N, T, 2]
-            c_vlm = vlm_cost(
-                c[0],
-                c[1],
-                c[2:].permute(1, 2, 0, 3),
-                s.interference_weight,
-                s.interference_radius_px * size / 64.0,
-            )
-            timings["vlm_cost_ms"] = (time.perf_counter() - t0) * 1000.0
+            if loc.end_effector is not None and loc.sub_goal is not None:
+                c_vlm, tracked = self._vlm_cost(loc, ctx.rgb.shape, o_t, frames, timings)
         t0 = time.perf_counter()
         if self.variant.costs == "pixel" and c_pixel is None:
             raise ValueError(f"{self.name} needs a goal image (pixel cost only)")
         if c_pixel is None and c_vlm is None:
             raise ValueError("no cost available: no goal image and φC found no end effector/goal")
         w_d = float(answers["switch"].result.w_D) if "switch" in answers else 0.5
-        total, w_d = switch_costs(c_pixel, c_vlm, w_d)
+        total, w_d = switch_costs(c_pixel, c_vlm, w_d)  # Eq. 15
         best = int(torch.argmin(total))  # n*
-        action = seq[best, 0]
-        mu_next = cs.mu_sub_from_best(seq[best])
-        ctx.state["mu_sub"] = _r(mu_next, 6)
+        ctx.state["mu_sub"] = _r(cs.mu_sub_from_best(seq[best]), 6)  # warm start of t+1
         timings["selection_ms"] = (time.perf_counter() - t0) * 1000.0
         timings["total_ms"] = (time.perf_counter() - t_start) * 1000.0
         trace: dict[str, Any] = {
@@ -285,7 +294,7 @@ class VLMPC:
         }
         if tracked is not None:
             trace["tracked_best"] = _r(centres(tracked[:, best]), 2)  # [K, T, 2] at image_size
-        return StepDecision(actions=[_r(action, 6)], trace=trace, overlays=overlays)
+        return StepDecision(actions=[_r(seq[best, 0], 6)], trace=trace, overlays=overlays)
 
 
 for _name, _variant in VARIANTS.items():
