@@ -19,6 +19,7 @@ HOLDING_MIN_WIDTH_M = 0.004  # closed fingers wider than this hold something
 STALL_M = 0.003  # end effector moved less than this over a re-plan: blocked (pressed, pushing)
 KEEP_ACROSS_ATTEMPTS = ("hang_m", "tool_half_m", "push_height_m")
 STALL_NEAR_M = 0.04  # ... and it counts as arrival only this close to the sub-goal
+PUSHED_NEAR_M = 0.04  # a pushed object this close to its goal counts as there
 
 
 @dataclass(frozen=True)
@@ -39,7 +40,10 @@ class Missing:
     name: str
 
 
-Verify = Callable[[SubTask, dict[str, GroundedObject], set[str], float], bool]
+Objects = dict[str, GroundedObject]
+Memory = dict[str, Any]
+Verify = Callable[[SubTask, Objects, set[str], float, Memory], bool]
+"""Did the finished sub-task do what it should, as far as the camera and the hand tell?"""
 VERIFY: dict[str, Verify] = {}
 
 
@@ -53,21 +57,24 @@ def verifier(*verbs: str) -> Callable[[Verify], Verify]:
 
 
 @verifier("pick", "grasp")
-def _holding(sub: SubTask, objs: dict[str, GroundedObject], fresh: set[str], width: float) -> bool:
+def _holding(sub: SubTask, objs: Objects, fresh: set[str], width: float, mem: Memory) -> bool:
     return width > HOLDING_MIN_WIDTH_M
 
 
 @verifier("wipe", "clean")
-def _wiped(sub: SubTask, objs: dict[str, GroundedObject], fresh: set[str], width: float) -> bool:
+def _wiped(sub: SubTask, objs: Objects, fresh: set[str], width: float, mem: Memory) -> bool:
     surface = sub.destination or sub.target
     return surface not in fresh or objs[surface].n_points < 12
 
 
 @verifier("push")
-def _pushed_off(sub: SubTask, objs: dict[str, GroundedObject], fresh: set[str], w: float) -> bool:
-    if sub.destination != OFF_TABLE:
-        return True
-    return sub.target not in fresh or float(objs[sub.target].center[2]) < -0.01
+def _pushed(sub: SubTask, objs: Objects, fresh: set[str], w: float, mem: Memory) -> bool:
+    if sub.destination == OFF_TABLE:
+        return sub.target not in fresh or float(objs[sub.target].center[2]) < -0.01
+    if not sub.destination or sub.target not in fresh or "push_line" not in mem:
+        return True  # a press, or the object out of sight: nothing to check against
+    goal = np.asarray(mem["push_line"][0])
+    return float(np.linalg.norm(objs[sub.target].center[:2] - goal)) < PUSHED_NEAR_M
 
 
 def new_progress() -> dict[str, Any]:
@@ -116,6 +123,7 @@ def current_phase(
             hover_m=cfg.approach_height_m,
             phase_index=p["phase"],
             memory=p["memory"],
+            fresh=frozenset(fresh),
         )
         try:
             phases = SKILLS.get(sub.verb, reach)(sub, c)
@@ -123,7 +131,7 @@ def current_phase(
             return Missing(sub, str(e.args[0]))
         if p["phase"] >= len(phases):
             check = VERIFY.get(sub.verb)
-            ok = check is None or check(sub, objects, fresh, gripper_width_m)
+            ok = check is None or check(sub, objects, fresh, gripper_width_m, p["memory"])
             _next_subtask(p, retry=not ok and p["retries"] < cfg.max_retries)
             continue
         ph = phases[p["phase"]]

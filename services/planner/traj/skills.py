@@ -55,6 +55,7 @@ class SkillContext:
     hover_m: float
     phase_index: int = 0
     memory: dict[str, Any] = field(default_factory=dict)
+    fresh: frozenset[str] = frozenset()  # seen in this image (the rest is remembered)
 
     def obj(self, name: str) -> GroundedObject:
         if name not in self.objects:
@@ -190,8 +191,11 @@ def push(sub: Any, c: SkillContext) -> list[Phase]:
     dest = str(sub.destination).partition(":")[0]
     ig = (sub.target, dest)
     pre = o.center[:2] - u * (contact + 0.03)
+    hidden = c.phase_index == 2 and sub.target not in c.fresh
+    # hidden behind the hand pushing it, it is where the fingers push it, on the line
+    reckoned = c.ee[:2] + u * contact
     if on_table:
-        q = o.center[:2]
+        q = reckoned if hidden else o.center[:2]
         dist = float(np.linalg.norm(goal - q))
         v = (goal - q) / max(dist, 1e-9)
         end = q - v * contact + v * min(PUSH_ADVANCE_M, dist)
@@ -200,7 +204,8 @@ def push(sub: Any, c: SkillContext) -> list[Phase]:
 
     def arrived(objs: dict[str, GroundedObject]) -> bool:
         q = objs.get(sub.target)
-        return on_table and q is not None and float(np.linalg.norm(q.center[:2] - goal)) < 0.02
+        at = reckoned if hidden or q is None else q.center[:2]
+        return on_table and float(np.linalg.norm(at - goal)) < 0.02
 
     def off_line(objs: dict[str, GroundedObject]) -> bool:
         q = objs.get(sub.target)
