@@ -267,10 +267,13 @@ class VLMPC:
         t0 = time.perf_counter()
         if self.variant.costs == "pixel" and c_pixel is None:
             raise ValueError(f"{self.name} needs a goal image (pixel cost only)")
-        if c_pixel is None and c_vlm is None:
-            raise ValueError("no cost available: no goal image and φC found no end effector/goal")
         w_d = float(answers["switch"].result.w_D) if "switch" in answers else 0.5
-        total, w_d = switch_costs(c_pixel, c_vlm, w_d)  # Eq. 15
+        if c_pixel is None and c_vlm is None:
+            # nothing to rank by (no goal image, φC lost the gripper or the sub-goal): follow μ_t,
+            # which candidate 0 is, rather than failing the episode's step
+            total = torch.zeros(seq.shape[0])
+        else:
+            total, w_d = switch_costs(c_pixel, c_vlm, w_d)  # Eq. 15
         best = int(torch.argmin(total))  # n*
         ctx.state["mu_sub"] = _r(cs.mu_sub_from_best(seq[best]), 6)  # warm start of t+1
         timings["selection_ms"] = (time.perf_counter() - t0) * 1000.0
@@ -283,6 +286,7 @@ class VLMPC:
             "chosen_index": best,
             "sequence": _r(seq[best], 6),
             "w_D": w_d,
+            "no_cost": c_pixel is None and c_vlm is None,
             "sub_goal_remembered": remembered,
             "costs": {
                 "pixel": _r(c_pixel, 4) if c_pixel is not None else None,

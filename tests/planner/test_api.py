@@ -10,6 +10,7 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
+from services.common.codecs import encode_png
 from services.common.gateway_api import GatewayClient
 from services.common.planner_api import EpisodeCreate, PlannerError, PlanRequest
 from services.common.sim_api import SimClient
@@ -174,3 +175,19 @@ async def test_a_lost_sim_answer_is_undone_so_the_step_can_be_retried(
     assert (await pc.status(ep.id)).steps == 0
     ok = await pc.step(ep.id)
     assert ok.step == 1 and (await local_stack.sim.status(ep.env_id)).step == 1
+
+
+async def test_nothing_to_rank_by_follows_the_sampling_mean(local_stack: LocalStack) -> None:
+    """A blank frame and no goal image: φC finds no gripper, so there is no cost at all; the
+    planner executes candidate 0 (μ_t itself) instead of failing the step."""
+    pc, sim = local_stack.planner, local_stack.sim
+    env = await sim.create("push_button", seed=5)
+    rgb = np.full_like(env.observation.rgb_array(), 90)
+    blank = env.observation.model_copy(update={"rgb": encode_png(rgb)})
+    req = PlanRequest(
+        observation=blank, task=env.task.model_copy(update={"goal_image": None}),
+        method="vlmpc-oracle", seed=1, env_id=env.env_id, params=SMALL,
+    )  # fmt: skip
+    r = await pc.plan(req)
+    assert r.trace["no_cost"] is True and r.chosen_index == 0
+    assert r.actions[0] == pytest.approx(r.trace["mu"], abs=1e-5)
