@@ -31,6 +31,9 @@ class TrajConfig(BaseSettings):
     sigma_r_max_frac: float = Field(
         default=0.35, gt=0, le=2, description="σ_r at most this fraction of the segment length"
     )
+    vertical_sigma_scale: float = Field(
+        default=0.15, gt=0, le=1, description="σ_r factor for the straight up/down phases"
+    )
     n_trajectories: int = Field(default=64, ge=1, le=4096, description="J candidates")
     n_sub: int = Field(
         default=1, ge=1, le=32, description="N_sub sampled points per candidate (authors: 1)"

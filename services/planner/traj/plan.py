@@ -42,6 +42,7 @@ def plan_trajectory(
     cfg: TrajConfig,
     seed: int,
     grid: VoxelGrid | None = None,
+    sigma_scale: float = 1.0,
 ) -> PlanResult:
     """T*(t_k) = argmin_j C_j over J GMM candidates from ``p_init`` to ``p_end`` (paper §4)."""
     t0 = time.perf_counter()
@@ -57,7 +58,9 @@ def plan_trajectory(
     v = value_map(grid, scene, cfg)
     t1 = time.perf_counter()
     length = float(np.linalg.norm(np.asarray(p_end) - np.asarray(p_init)))
-    sigma = min(cfg.sigma_r_m + cfg.sigma_r_per_m * length, cfg.sigma_r_max_frac * length + 1e-3)
+    sigma = sigma_scale * min(
+        cfg.sigma_r_m + cfg.sigma_r_per_m * length, cfg.sigma_r_max_frac * length + 1e-3
+    )
     ts = gmm_trajectories(
         torch.as_tensor(np.asarray(p_init, float)),
         torch.as_tensor(np.asarray(p_end, float)),

@@ -34,6 +34,7 @@ from services.planner.traj.controller import (
 )
 from services.planner.traj.grounding import GroundedObject, GroundingError, ground_box
 from services.planner.traj.plan import plan_trajectory, prefix_actions
+from services.planner.traj.skills import VERTICAL_PHASES
 from services.planner.traj.viz import value_map_picture
 
 VOCABULARY = Path(__file__).resolve().parents[2] / "common" / "vocabulary.json"
@@ -191,7 +192,9 @@ class TrajVLMPC:
         goal = cur.phase.target
         names, lo, hi = obstacles_for(objects, cur)
         seed = cfg.seed + ctx.seed
-        plan = plan_trajectory(ee, goal, lo, hi, cfg, seed)
+        vertical = cur.phase.name in VERTICAL_PHASES
+        scale = cfg.vertical_sigma_scale if vertical else 1.0
+        plan = plan_trajectory(ee, goal, lo, hi, cfg, seed, sigma_scale=scale)
         timings.update(plan.timings_ms)
         step_m = min(cur.phase.speed_m or cfg.step_m, cfg.step_m, ctx.settings.max_step_m)
         actions = prefix_actions(plan.best_points, step_m, cfg.replan_every, cur.phase.grip)

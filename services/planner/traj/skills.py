@@ -23,6 +23,9 @@ PUSH_Z_M = 0.02  # fingertips at most this high above the table when pushing
 FINGER_M = 0.012  # half the closed fingers' thickness along a push
 PRESS_DEPTH_M = 0.014  # below the top face of a button
 PUSH_OFF_LINE_M = 0.025  # this far off the push line: re-approach
+VERTICAL_PHASES = frozenset({"descend", "lower", "press", "lift"})
+"""Straight up or down from a hover point: nothing can stand between it and the target below,
+and a wide bend there only drags the fingers over the object (sampled with a narrow σ_r)."""
 LOCK_AWAY_M = 0.15  # a static object's sighting improves only while the hand is this far away
 PUSH_ADVANCE_M = 0.05  # a steered push aims this far past the point behind the object
 

@@ -33,7 +33,8 @@ async def test_episode_presses_the_named_button(local_stack: LocalStack) -> None
     assert planned and steps[0]["subtasks"][0]["verb"] == "push"
     for t in planned:
         total = np.asarray(t["costs"]["total"])
-        assert total.shape == (n,) and t["chosen_index"] == int(np.argmin(total))
+        # T* = argmin C_j (the trace rounds costs to 1e-3, so near-ties compare within that)
+        assert total.shape == (n,) and total[t["chosen_index"]] <= total.min() + 1e-3
         assert np.asarray(t["candidates"]).shape == (n, 10, 3)
         # candidates run from the end effector to the sub-goal
         assert np.allclose(np.asarray(t["candidates"])[:, 0], t["p_init"], atol=2e-3)
