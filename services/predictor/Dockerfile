@@ -15,7 +15,7 @@ COPY services ./services
 RUN pip install --no-cache-dir ".[predictor]"
 
 USER app
-ENV PREDICTOR_HOST=0.0.0.0
+ENV PREDICTOR_HOST=0.0.0.0 OMP_WAIT_POLICY=PASSIVE
 EXPOSE 8002
 HEALTHCHECK --interval=10s --timeout=3s --start-period=30s --retries=5 \
     CMD curl -fsS http://127.0.0.1:8002/readyz || exit 1

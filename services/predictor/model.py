@@ -232,7 +232,9 @@ class DMVFNAct(nn.Module):
         """
         b, _, h, w = img0.shape
         imgs2 = pair(img0, img1)
-        x = torch.cat((img0, img1, img0, img1, initial_flow_mask(img0)), 1)
+        x = torch.cat((img0, img1, img0, img1, initial_flow_mask(img0)), 1).contiguous(
+            memory_format=torch.channels_last
+        )
         for i in range(len(self.blocks)):
             if active is None or bool(active[:, i].all()):
                 self._step(i, x, imgs2, cond)

@@ -86,6 +86,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--save-every", type=int, default=200)
+    p.add_argument("--log-every", type=int, default=50, help="rows of the .log.jsonl file")
     p.add_argument("--resume", action="store_true")
     args = p.parse_args(argv)
 
@@ -145,10 +146,11 @@ def main(argv: list[str] | None = None) -> None:
         opt.step()
         step += 1
         wall_s += time.perf_counter() - t0
-        ema = float(loss) if ema is None else 0.98 * ema + 0.02 * float(loss)
+        value = float(loss.detach())
+        ema = value if ema is None else 0.98 * ema + 0.02 * value
         bar.update(1)
         bar.set_postfix(loss=f"{ema:.4f}", l1=f"{l1:.4f}", lr=f"{lr:.1e}")
-        if step % 50 == 0:
+        if step % args.log_every == 0:
             with open(log_path, "a") as f:
                 row = {"step": step, "loss_ema": ema, "l1": l1, "lr": lr, "wall_s": wall_s}
                 f.write(json.dumps(row))

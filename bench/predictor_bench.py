@@ -1,0 +1,120 @@
+"""Predictor throughput: ``python -m bench.predictor_bench`` (prints figures, asserts nothing).
+
+N=64 candidates × T=5 steps at 64×64 on 2 threads: the served DMVFN-Act (trained weights) with
+dense 9-block inference and with per-sample routing, and the reference DMVFN widths
+(160…44, random init: speed does not depend on the weights in dense mode) in the same run.
+Peak memory is the process's peak resident set during each measurement (Linux VmHWM, reset
+before each one). The CPU is shared: the load average is printed beside the figures.
+"""
+
+from __future__ import annotations
+
+import os
+
+# Sleeping (not spinning) OpenMP workers: on a shared CPU a spinning thread whose partner was
+# descheduled burns its slice waiting (measured 12x slower here). Must precede `import torch`.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import argparse
+import contextlib
+import statistics
+import time
+from pathlib import Path
+
+import torch
+
+from services.predictor import checkpoint
+from services.predictor.model import CONFIGS, DMVFNAct, parameter_count
+
+
+def _reset_peak() -> None:
+    with contextlib.suppress(OSError):
+        Path("/proc/self/clear_refs").write_text("5")
+
+
+def _peak_mb() -> float:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def measure(
+    model: DMVFNAct, mode: str, n: int, t: int, size: int, reps: int, chunk: int
+) -> dict[str, float]:
+    g = torch.Generator().manual_seed(0)
+    frames = torch.rand(2, 3, size, size, generator=g)
+    past = torch.randn(2, 7, generator=g) * 0.02
+    actions = torch.randn(n, t, 7, generator=g) * 0.02
+    model.rollout(frames, past, actions, mode, chunk)  # warm-up (allocator, kernels)
+    _reset_peak()
+    times = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        model.rollout(frames, past, actions, mode, chunk)
+        times.append(time.perf_counter() - t0)
+    cond = model.condition(past[:1].expand(n, -1), past[1:].expand(n, -1), actions[:, 0])
+    img = frames[1:2].expand(n, -1, -1, -1)
+    routes = model.routes(img, img, cond, mode)
+    blocks = 9.0 if routes is None else float(routes.float().sum(1).mean())
+    med = statistics.median(times)
+    return {
+        "median_s": med,
+        "best_s": min(times),
+        "fps": n * t / med,
+        "blocks": blocks,
+        "peak_mb": _peak_mb(),
+    }
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--weights", type=Path, default=checkpoint.DEFAULT_WEIGHTS)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--n", type=int, default=64)
+    p.add_argument("--t", type=int, default=5)
+    p.add_argument("--size", type=int, default=64)
+    p.add_argument("--reps", type=int, default=5)
+    p.add_argument("--chunk", type=int, default=16)
+    a = p.parse_args(argv)
+    torch.set_num_threads(a.threads)
+    if a.weights.exists():
+        served, _ = checkpoint.load_model(a.weights)
+        label = f"{served.config.name} ({a.weights.name})"
+    else:
+        served, label = DMVFNAct(CONFIGS["lean"]).eval(), "lean (random init: no weights file)"
+    reference = DMVFNAct(CONFIGS["reference"]).eval()
+    print(
+        f"N={a.n} T={a.t} {a.size}x{a.size}, {a.threads} threads, chunk {a.chunk}, "
+        f"{a.reps} reps, load average {os.getloadavg()[0]:.2f} (shared CPU)"
+    )
+    rows = [
+        ("reference dense", reference, "dense"),
+        (f"{label} dense", served, "dense"),
+        (f"{label} routed", served, "routed"),
+    ]
+    results = {}
+    print(
+        f"{'model':<44} {'params':>9} {'blocks':>6} {'median s':>9} {'best s':>7} "
+        f"{'frames/s':>9} {'peak MB':>8}"
+    )
+    for name, model, mode in rows:
+        r = measure(model, mode, a.n, a.t, a.size, a.reps, a.chunk)
+        results[name] = r
+        print(
+            f"{name:<44} {parameter_count(model):>9} {r['blocks']:>6.2f} {r['median_s']:>9.3f} "
+            f"{r['best_s']:>7.3f} {r['fps']:>9.1f} {r['peak_mb']:>8.0f}"
+        )
+    ref = results["reference dense"]["fps"]
+    for name in list(results)[1:]:
+        print(f"speed-up of {name} over reference dense: {results[name]['fps'] / ref:.2f}x")
+    routed = results[rows[2][0]]
+    verdict = "meets" if routed["median_s"] <= 0.8 else "misses"
+    print(
+        f"routed: {routed['median_s']:.3f} s for {a.n}x{a.t} frames "
+        f"({verdict} the 0.8 s / 400 frames/s target); load average {os.getloadavg()[0]:.2f}"
+    )
+
+
+if __name__ == "__main__":
+    main()
