@@ -132,6 +132,16 @@ class Routing(nn.Module):
 _base_grid: dict[tuple[int, int, torch.device], tuple[Tensor, Tensor]] = {}
 
 
+def _make_base_grid(h: int, w: int, device: torch.device) -> tuple[Tensor, Tensor]:
+    ys, xs = torch.meshgrid(
+        torch.linspace(-1, 1, h, device=device),
+        torch.linspace(-1, 1, w, device=device),
+        indexing="ij",
+    )
+    norm = torch.tensor([2.0 / max(w - 1, 1), 2.0 / max(h - 1, 1)], device=device)
+    return torch.stack((xs, ys), -1)[None, :, :, None, :], norm
+
+
 def warp_pair(imgs2: Tensor, flow: Tensor) -> Tensor:
     """Backward-warp both history frames in one call: ``out_k(p) = img_k(p + flow_k(p))``.
 
@@ -141,13 +151,9 @@ def warp_pair(imgs2: Tensor, flow: Tensor) -> Tensor:
     b, _, h, w = flow.shape
     key = (h, w, flow.device)
     if key not in _base_grid:
-        ys, xs = torch.meshgrid(
-            torch.linspace(-1, 1, h, device=flow.device),
-            torch.linspace(-1, 1, w, device=flow.device),
-            indexing="ij",
-        )
-        norm = torch.tensor([2.0 / max(w - 1, 1), 2.0 / max(h - 1, 1)], device=flow.device)
-        _base_grid[key] = (torch.stack((xs, ys), -1)[None, :, :, None, :], norm)
+        # a normal tensor even when first built under inference_mode: training reuses it
+        with torch.inference_mode(False):
+            _base_grid[key] = _make_base_grid(h, w, flow.device)
     base, norm = _base_grid[key]
     f = flow.permute(0, 2, 3, 1).reshape(b, h, w, 2, 2)  # (..., frame, xy)
     grid = (base + f * norm).permute(0, 3, 1, 2, 4).reshape(2 * b, h, w, 2)
