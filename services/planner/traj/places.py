@@ -8,7 +8,7 @@ from services.planner.traj.grounding import GroundedObject
 
 OFF_TABLE = "off_table"
 PUSH_OVERSHOOT_M = 0.05  # off-table pushes end this far past the edge
-MIN_TOOL_HALF_M = 0.015  # a held tool's footprint is taken as at least this (half side)
+MIN_TOOL_HALF_M = 0.025  # a half-seen tool would make the sweep needlessly dense
 
 
 def region_point(d: GroundedObject, region: str) -> np.ndarray:
