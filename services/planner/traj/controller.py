@@ -108,6 +108,7 @@ def current_phase(
     ee: np.ndarray,
     gripper_width_m: float,
     cfg: TrajConfig,
+    best: dict[str, GroundedObject] | None = None,
 ) -> Current | Missing | None:
     """Advance ``p`` past every phase already achieved; the phase to work on, or None when done."""
     for _ in range(256):
@@ -124,6 +125,7 @@ def current_phase(
             phase_index=p["phase"],
             memory=p["memory"],
             fresh=frozenset(fresh),
+            best=best or {},
         )
         try:
             phases = SKILLS.get(sub.verb, reach)(sub, c)

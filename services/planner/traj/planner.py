@@ -34,7 +34,7 @@ from services.planner.traj.controller import (
 )
 from services.planner.traj.grounding import GroundedObject, GroundingError, ground_box
 from services.planner.traj.plan import plan_trajectory, prefix_actions
-from services.planner.traj.skills import VERTICAL_PHASES
+from services.planner.traj.skills import VERTICAL_PHASES, update_best
 from services.planner.traj.viz import value_map_picture
 
 VOCABULARY = Path(__file__).resolve().parents[2] / "common" / "vocabulary.json"
@@ -148,13 +148,18 @@ class TrajVLMPC:
         subtasks = await self._subtasks(ctx, timings)
         fresh, boxes = await self._localise(ctx, needed_names(ctx.task.task, subtasks), ee, timings)
         seen: dict[str, Any] = ctx.state.setdefault("seen", {})
+        best_seen: dict[str, Any] = ctx.state.setdefault("best", {})
         for n, o in fresh.items():
             seen[n] = [o.center.tolist(), o.lo.tolist(), o.hi.tolist(), o.n_points]
-        objects = {
-            n: GroundedObject(n, np.asarray(c), np.asarray(lo), np.asarray(hi), int(k))
-            for n, (c, lo, hi, k) in seen.items()
-        }
-        cur = current_phase(prog, subtasks, objects, set(fresh), ee, obs.gripper_width_m, cfg)
+            update_best(best_seen, o, ee)
+        objects, best = (
+            {
+                n: GroundedObject(n, np.asarray(c), np.asarray(lo), np.asarray(hi), int(k))
+                for n, (c, lo, hi, k) in store.items()
+            }
+            for store in (seen, best_seen)
+        )
+        cur = current_phase(prog, subtasks, objects, set(fresh), ee, obs.gripper_width_m, cfg, best)
         trace: dict[str, Any] = {
             "method": self.name,
             "subtasks": ctx.state["subtasks"],

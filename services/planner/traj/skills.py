@@ -59,6 +59,7 @@ class SkillContext:
     phase_index: int = 0
     memory: dict[str, Any] = field(default_factory=dict)
     fresh: frozenset[str] = frozenset()  # seen in this image (the rest is remembered)
+    best: dict[str, GroundedObject] = field(default_factory=dict)  # fullest earlier sightings
 
     def obj(self, name: str) -> GroundedObject:
         if name not in self.objects:
@@ -72,6 +73,9 @@ class SkillContext:
         key = f"locked:{name}"
         o = self.objects.get(name)
         kept = self.memory.get(key)
+        full = self.best.get(name)
+        if kept is None and o is not None and full is not None and part_of(o, full):
+            o = full  # a part of an earlier, fuller sighting: take the fuller one
         if o is not None and (kept is None or (self._away(o) and o.n_points > kept[3])):
             kept = [o.center.tolist(), o.lo.tolist(), o.hi.tolist(), o.n_points]
             self.memory[key] = kept
@@ -82,6 +86,25 @@ class SkillContext:
 
     def _away(self, o: GroundedObject) -> bool:
         return float(np.linalg.norm(self.ee[:2] - o.center[:2])) > LOCK_AWAY_M
+
+
+def part_of(o: GroundedObject, full: GroundedObject, tol_m: float = 0.01) -> bool:
+    """Is ``o`` (in x, y) inside ``full``'s extent: a partial view of the same, unmoved object?"""
+    return bool(np.all(o.lo[:2] >= full.lo[:2] - tol_m) and np.all(o.hi[:2] <= full.hi[:2] + tol_m))
+
+
+def update_best(best: dict[str, Any], o: GroundedObject, ee: np.ndarray) -> None:
+    """Keep per object its fullest sighting with the hand away; a sighting outside it means the
+    object has moved, and replaces it."""
+    if float(np.linalg.norm(ee[:2] - o.center[:2])) <= LOCK_AWAY_M:
+        return
+    b = best.get(o.label)
+    if b is not None:
+        center, lo, hi = (np.asarray(v) for v in b[:3])
+        full = GroundedObject(o.label, center, lo, hi, int(b[3]))
+        if part_of(o, full) and o.n_points <= full.n_points:
+            return
+    best[o.label] = [o.center.tolist(), o.lo.tolist(), o.hi.tolist(), o.n_points]
 
 
 Skill = Callable[[Any, SkillContext], list[Phase]]

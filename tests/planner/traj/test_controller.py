@@ -148,3 +148,25 @@ def test_sweep_with_a_degenerate_tool_extent_still_covers_the_surface() -> None:
     pts = sweep_points(spill, np.zeros(3))  # the tool was barely seen when it was picked
     assert np.isfinite(pts).all() and len(pts) >= 2
     assert pts[:, 1].min() < -0.06 and pts[:, 1].max() > 0.06
+
+
+def test_a_half_hidden_sighting_is_replaced_by_the_fuller_earlier_one() -> None:
+    from services.planner.traj.skills import update_best
+
+    towel = obj("towel", [0.44, -0.27, 0.01], [0.05, 0.025, 0.01])
+    half = GroundedObject("towel", np.array([0.48, -0.27, 0.01]), np.array([0.47, -0.29, 0.0]),
+                          np.array([0.49, -0.25, 0.02]), 20)  # fmt: skip
+    best: dict[str, Any] = {}
+    far = np.array([0.7, 0.2, 0.2])
+    update_best(best, towel, far)
+    update_best(best, half, far)  # a part of it: the fuller one stays
+    assert best["towel"][3] == 100
+    full = {"towel": GroundedObject("towel", *(np.asarray(v) for v in best["towel"][:3]), 100)}
+    subs = [SubTask(verb="pick", target="towel")]
+    p = new_progress()
+    cur = current_phase(p, subs, {"towel": half}, {"towel"}, far, 0.08, CFG, full)
+    assert isinstance(cur, Current) and cur.phase.target is not None
+    assert np.allclose(cur.phase.target[:2], [0.44, -0.27])  # aims at the whole towel
+    moved = obj("towel", [0.6, 0.1, 0.01], [0.05, 0.025, 0.01])
+    update_best(best, moved, np.array([0.3, 0.35, 0.2]))  # outside the old extent: it moved
+    assert np.allclose(best["towel"][0][:2], [0.6, 0.1])
