@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import itertools
 import signal
 import statistics
 import sys
@@ -170,46 +171,54 @@ async def stack_mode(steps: int, task: str, n: int, t: int, method: str) -> None
 
 
 async def success_mode(
-    methods: list[str], tasks: list[str], seeds: int, n: int, t: int, max_steps: int | None
+    methods: list[str],
+    tasks: list[str],
+    seeds: int,
+    n: int,
+    t: int,
+    max_steps: int | None,
+    base_port: int,
 ) -> None:
     import json
 
     from services.common.planner_api import EpisodeCreate, PlannerClient
     from services.launcher import Stack
 
-    ports = {"planner": 18050, "vlm_gateway": 18051, "predictor": 18052, "sim": 18053}
+    ports = {"planner": base_port, "vlm_gateway": base_port + 1, "predictor": base_port + 2,
+             "sim": base_port + 3}  # fmt: skip
     out = Path("runs/bench")
     out.mkdir(parents=True, exist_ok=True)
     results: list[dict[str, Any]] = []
     env = {"PLANNER_RUNS_DIR": str(out / "success_runs")}
-    with Stack(ports=ports, env=env, log_dir=out / "logs") as stack:
+    log_dir = out / f"logs_{base_port}"
+    with Stack(ports=ports, env=env, log_dir=log_dir) as stack:
         async with PlannerClient(stack.urls()["planner"]) as pc:
-            for task in tasks:
-                for method in methods:
-                    for seed in range(seeds):
-                        t0 = time.perf_counter()
-                        ep = await pc.create_episode(
-                            EpisodeCreate(
-                                task=task,
-                                method=method,
-                                seed=seed,
-                                max_steps=max_steps,
-                                params={"num_samples": n, "horizon": t},
-                            )
+            # seed-major, so a run cut short still covers every method and task evenly
+            for seed in range(seeds):
+                for task, method in itertools.product(tasks, methods):
+                    t0 = time.perf_counter()
+                    ep = await pc.create_episode(
+                        EpisodeCreate(
+                            task=task,
+                            method=method,
+                            seed=seed,
+                            max_steps=max_steps,
+                            params={"num_samples": n, "horizon": t},
                         )
-                        while not (r := await pc.step(ep.id)).done:
-                            pass
-                        st = await pc.status(ep.id)
-                        await pc.delete(ep.id)
-                        row = {"task": task, "method": method, "seed": seed,
-                               "success": st.success, "steps": st.steps,
-                               "interference_moved": st.interference_moved,
-                               "episode_s": round(time.perf_counter() - t0, 1),
-                               "last_step_ms": round(r.timings.total_ms, 1)}  # fmt: skip
-                        results.append(row)
-                        with (out / "success.jsonl").open("a") as f:
-                            f.write(json.dumps({**row, "N": n, "T": t}) + "\n")
-                        print(json.dumps(row), flush=True)
+                    )
+                    while not (r := await pc.step(ep.id)).done:
+                        pass
+                    st = await pc.status(ep.id)
+                    await pc.delete(ep.id)
+                    row = {"task": task, "method": method, "seed": seed,
+                           "success": st.success, "steps": st.steps,
+                           "interference_moved": st.interference_moved,
+                           "episode_s": round(time.perf_counter() - t0, 1),
+                           "last_step_ms": round(r.timings.total_ms, 1)}  # fmt: skip
+                    results.append(row)
+                    with (out / "success.jsonl").open("a") as f:
+                        f.write(json.dumps({**row, "N": n, "T": t}) + "\n")
+                    print(json.dumps(row), flush=True)
     print(f"\nsuccess rates (N={n}, T={t}; episodes up to each task's step limit or {max_steps})")
     print(f"{'task':<14} {'method':<14} {'seeds':>5} {'success':>8} {'steps':>6} {'s/ep':>6}")
     for task in tasks:
@@ -237,6 +246,7 @@ def main() -> None:
     ap.add_argument("--tasks", default="push_button,put_in_bowl")
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--max-steps", type=int, default=None, help="default: the planner's")
+    ap.add_argument("--base-port", type=int, default=18050, help="success mode: first of 4 ports")
     ap.add_argument("-n", type=int, default=64, help="N candidate sequences")
     ap.add_argument("-t", type=int, default=5, help="T horizon")
     ap.add_argument("--repeat", type=int, default=20)
@@ -252,7 +262,7 @@ def main() -> None:
         asyncio.run(stack_mode(args.steps, args.task, args.n, args.t, args.method))
     else:
         asyncio.run(success_mode(args.methods.split(","), args.tasks.split(","), args.seeds,
-                                 args.n, args.t, args.max_steps))  # fmt: skip
+                                 args.n, args.t, args.max_steps, args.base_port))  # fmt: skip
 
 
 if __name__ == "__main__":
