@@ -67,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--task", default="push_button")
     ap.add_argument("--methods", default="vlmpc", help="comma-separated planner methods")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--steps", type=int, default=12, help="step limit per episode")
+    ap.add_argument("--steps", type=int, default=20, help="step limit per episode")
     ap.add_argument("--samples", type=int, default=32, help="N candidate sequences")
     ap.add_argument("--horizon", type=int, default=3, help="T actions per candidate")
     ap.add_argument("--base-port", type=int, default=8000, help="planner's port; others follow")
