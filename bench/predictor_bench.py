@@ -4,7 +4,9 @@ N=64 candidates × T=5 steps at 64×64 on 2 threads: the served DMVFN-Act (train
 dense 9-block inference and with per-sample routing, and the reference DMVFN widths
 (160…44, random init: speed does not depend on the weights in dense mode) in the same run.
 Peak memory is the process's peak resident set during each measurement (Linux VmHWM, reset
-before each one). The CPU is shared: the load average is printed beside the figures.
+before each one). The CPU is shared: the load average is printed beside the figures, and
+frames per CPU-second (process CPU time, OpenMP workers sleeping rather than spinning) is given
+as the figure that contention distorts least.
 """
 
 from __future__ import annotations
@@ -48,11 +50,12 @@ def measure(
     actions = torch.randn(n, t, 7, generator=g) * 0.02
     model.rollout(frames, past, actions, mode, chunk)  # warm-up (allocator, kernels)
     _reset_peak()
-    times = []
+    times, cpu = [], []
     for _ in range(reps):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         model.rollout(frames, past, actions, mode, chunk)
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
     cond = model.condition(past[:1].expand(n, -1), past[1:].expand(n, -1), actions[:, 0])
     img = frames[1:2].expand(n, -1, -1, -1)
     routes = model.routes(img, img, cond, mode)
@@ -64,6 +67,7 @@ def measure(
         "fps": n * t / med,
         "blocks": blocks,
         "peak_mb": _peak_mb(),
+        "cpu_fps": n * t / statistics.median(cpu),
     }
 
 
@@ -96,14 +100,14 @@ def main(argv: list[str] | None = None) -> None:
     results = {}
     print(
         f"{'model':<44} {'params':>9} {'blocks':>6} {'median s':>9} {'best s':>7} "
-        f"{'frames/s':>9} {'peak MB':>8}"
+        f"{'frames/s':>9} {'fr/cpu-s':>9} {'peak MB':>8}"
     )
     for name, model, mode in rows:
         r = measure(model, mode, a.n, a.t, a.size, a.reps, a.chunk)
         results[name] = r
         print(
             f"{name:<44} {parameter_count(model):>9} {r['blocks']:>6.2f} {r['median_s']:>9.3f} "
-            f"{r['best_s']:>7.3f} {r['fps']:>9.1f} {r['peak_mb']:>8.0f}"
+            f"{r['best_s']:>7.3f} {r['fps']:>9.1f} {r['cpu_fps']:>9.1f} {r['peak_mb']:>8.0f}"
         )
     ref = results["reference dense"]["fps"]
     for name in list(results)[1:]:
