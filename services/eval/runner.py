@@ -98,7 +98,8 @@ async def run_matrix(
     gifs_per_cell: int = 1,
 ) -> dict[str, int]:
     """Run every key not finished yet; returns counts of done / skipped / failed episodes."""
-    pending = [k for k in keys if not run.done(k)]
+    # seed-major: a run cut short still has every task × method at the seeds it reached
+    pending = sorted((k for k in keys if not run.done(k)), key=lambda k: (k.seed, k.task, k.method))
     skipped = len(keys) - len(pending)
     seeds_by_cell: dict[tuple[str, str, str], list[int]] = defaultdict(list)
     for k in sorted(keys):
