@@ -93,6 +93,12 @@ def obstacles_for(
     return names, lo, hi
 
 
+def _meta(ans: Any) -> dict[str, Any]:
+    """What the trace keeps of a gateway answer: who answered, from cache or not, how fast."""
+    keep = ("backend", "model", "prompt_id", "prompt_version", "cache", "latency_ms")
+    return {k: getattr(ans, k) for k in keep}
+
+
 @register_planner("traj-vlmpc")
 class TrajVLMPC:
     name = "traj-vlmpc"
@@ -101,17 +107,25 @@ class TrajVLMPC:
         self.settings = settings
         self.cfg = config or TrajConfig()
 
-    async def _subtasks(self, ctx: EpisodeContext, timings: dict[str, float]) -> list[SubTask]:
+    async def _subtasks(
+        self, ctx: EpisodeContext, timings: dict[str, float], answers: dict[str, Any]
+    ) -> list[SubTask]:
         if "subtasks" not in ctx.state:
             req = DecomposeRequest(
                 instruction=ctx.task.instruction, task=ctx.task.task, image=ctx.observation.rgb
             )
             ans = await call("gateway.decompose", ctx.clients.gateway.decompose(req), timings)
+            answers["decompose"] = _meta(ans)
             ctx.state["subtasks"] = [s.model_dump(mode="json") for s in ans.result.subtasks]
         return [SubTask.model_validate(s) for s in ctx.state["subtasks"]]
 
     async def _localise(
-        self, ctx: EpisodeContext, names: list[str], ee: np.ndarray, timings: dict[str, float]
+        self,
+        ctx: EpisodeContext,
+        names: list[str],
+        ee: np.ndarray,
+        timings: dict[str, float],
+        answers: dict[str, Any],
     ) -> tuple[dict[str, GroundedObject], dict[str, Box]]:
         obs = ctx.observation
         by_phrase = {phrase(n): n for n in names}
@@ -122,6 +136,7 @@ class TrajVLMPC:
             prompt=" . ".join(by_phrase),
         )
         ans = await call("gateway.detect", ctx.clients.gateway.detect(req), timings)
+        answers["detect"] = _meta(ans)
         t0 = time.perf_counter()
         boxes: dict[str, Box] = {}
         for b in sorted(ans.result.boxes, key=lambda b: b.score):
@@ -145,8 +160,10 @@ class TrajVLMPC:
         obs = ctx.observation
         ee = np.asarray(obs.ee_pose.position_m, float)
         prog = ctx.state.setdefault("progress", new_progress())
-        subtasks = await self._subtasks(ctx, timings)
-        fresh, boxes = await self._localise(ctx, needed_names(ctx.task.task, subtasks), ee, timings)
+        answers: dict[str, Any] = {}  # the gateway's answer metadata (backend, cache, latency)
+        subtasks = await self._subtasks(ctx, timings, answers)
+        names = needed_names(ctx.task.task, subtasks)
+        fresh, boxes = await self._localise(ctx, names, ee, timings, answers)
         seen: dict[str, Any] = ctx.state.setdefault("seen", {})
         best_seen: dict[str, Any] = ctx.state.setdefault("best", {})
         for n, o in fresh.items():
@@ -165,6 +182,7 @@ class TrajVLMPC:
             "subtasks": ctx.state["subtasks"],
             "objects": {n: o.as_json() for n, o in fresh.items()},
             "ee_m": _r(ee),
+            "vlm": answers,
         }
         overlays = ordered_overlays(boxes, cur)
         hold_g = 1.0 if obs.gripper_closed else 0.0
