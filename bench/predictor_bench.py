@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--t", type=int, default=5)
     p.add_argument("--size", type=int, default=64)
     p.add_argument("--reps", type=int, default=5)
-    p.add_argument("--chunk", type=int, default=16)
+    p.add_argument("--chunk", type=int, default=64)
     a = p.parse_args(argv)
     torch.set_num_threads(a.threads)
     if a.weights.exists():

@@ -38,7 +38,7 @@ class Engine:
     threads: int = 2
     max_frames: int = 2048
     mode: str = "routed"
-    chunk: int = 16
+    chunk: int = 64
     sha256: str = ""
     metrics: dict[str, Any] = field(default_factory=dict)
     _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)

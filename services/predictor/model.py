@@ -266,7 +266,7 @@ class DMVFNAct(nn.Module):
         past_actions: Tensor,
         actions: Tensor,
         mode: str = "routed",
-        chunk: int = 16,
+        chunk: int = 64,
     ) -> Tensor:
         """Eq. 7: N candidate action sequences ``[N, T, 7]`` → videos ``[N, T, 3, H, W]``.
 

@@ -22,7 +22,7 @@ class PredictorSettings(ServiceSettings):
         default="routed", description="routed: each sample runs only the blocks its route picks"
     )
     max_frames: int = Field(default=2048, ge=1, description="largest N×T per request (413)")
-    chunk: int = Field(default=16, ge=1, le=1024, description="samples per cache-sized batch")
+    chunk: int = Field(default=64, ge=1, le=1024, description="samples per sub-batch")
     max_pending: int = Field(
         default=8, ge=1, description="requests queued for the model before 503 + Retry-After"
     )
