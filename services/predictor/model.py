@@ -272,7 +272,7 @@ class DMVFNAct(nn.Module):
 
         ``frames`` ``[2, 3, H, W]`` = (O_{t-1}, O_t) and ``past_actions`` ``[2, 7]`` =
         (a_{t-1}, a_t) are shared by all candidates. Each step runs the N candidates as one
-        batch, in cache-sized chunks of samples that share a route (sorted by route), so that a
+        batch, in sub-batches of samples that share a route (sorted by route), so that a
         chunk mostly runs or skips a block as a whole.
         """
         n, t_len, _ = actions.shape
