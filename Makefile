@@ -23,7 +23,7 @@ demo: $(STAMP)
 
 ## the test suite (unit, contract and end-to-end tests)
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	OMP_WAIT_POLICY=PASSIVE $(BIN)/python -m pytest -q
 
 lint: $(STAMP)
 	$(BIN)/ruff check services tests bench

@@ -62,6 +62,9 @@ class Stack:
 
     def child_env(self) -> dict[str, str]:
         env = dict(os.environ)
+        # torch's OpenMP workers spin while idle by default; on a shared CPU that starves the
+        # other services (a predictor rollout was 12x slower under load)
+        env.setdefault("OMP_WAIT_POLICY", "PASSIVE")
         env.update(self.env)
         for name, url in self.urls().items():
             env[URL_VAR[name]] = url
