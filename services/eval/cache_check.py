@@ -29,15 +29,21 @@ async def cache_check(
     parallel: int,
     max_steps: int | None,
 ) -> list[str]:
-    lines = ["| pass | wall time s | gateway upstream calls | cache hits |", "|---|---|---|---|"]
+    # misses = answers a backend computed (the local backend makes no HTTP upstream call)
+    lines = [
+        "| pass | wall time s | backend answers (misses) | upstream HTTP calls | cache hits |",
+        "|---|---|---|---|---|",
+    ]
     for label in ("first", "rerun"):
         sub = RunDir(run.path, label)
         calls0 = gateway_counter(gateway_url, "gateway_upstream_calls_total")
         hits0 = gateway_counter(gateway_url, "gateway_cache_hits_total")
+        miss0 = gateway_counter(gateway_url, "gateway_cache_misses_total")
         t0 = time.perf_counter()
         await run_matrix(keys, sub, planner_url, parallel, max_steps, gifs_per_cell=0)
         wall = time.perf_counter() - t0
         calls = gateway_counter(gateway_url, "gateway_upstream_calls_total") - calls0
         hits = gateway_counter(gateway_url, "gateway_cache_hits_total") - hits0
-        lines.append(f"| {label} | {wall:.1f} | {calls:.0f} | {hits:.0f} |")
+        miss = gateway_counter(gateway_url, "gateway_cache_misses_total") - miss0
+        lines.append(f"| {label} | {wall:.1f} | {miss:.0f} | {calls:.0f} | {hits:.0f} |")
     return lines
