@@ -10,10 +10,9 @@ from __future__ import annotations
 
 from typing import Any, Literal, TypeVar
 
-import httpx
 from pydantic import BaseModel, Field, field_validator
 
-from services.common.http import make_client
+from services.common.http import ServiceClient
 from services.common.schemas import Box, Matrix3, Matrix4, NpyB64, PngB64, Strict
 
 Axis = Literal[-1, 0, 1]
@@ -201,42 +200,18 @@ class GatewayError(Exception):
 G = TypeVar("G", bound=GatewayResponse)
 
 
-class GatewayClient:
+class GatewayClient(ServiceClient):
     """Typed async client of the gateway; use as ``async with GatewayClient(url) as gw``."""
 
-    def __init__(
-        self,
-        base_url: str,
-        timeout_s: float = 60.0,
-        retries: int = 2,
-        transport: httpx.AsyncBaseTransport | None = None,
-    ) -> None:
-        # Gateway calls are pure functions of the request, so a retried POST is harmless.
-        self._client = make_client(
-            base_url, timeout_s=timeout_s, retries=retries, retry_post=True, transport=transport
-        )
-
-    async def __aenter__(self) -> GatewayClient:
-        return self
-
-    async def __aexit__(self, *exc: object) -> None:
-        await self.aclose()
-
-    async def aclose(self) -> None:
-        await self._client.aclose()
+    error = GatewayError
+    retry_post = True  # gateway calls are pure functions of the request: a retry is harmless
 
     async def _post(
         self, endpoint: str, req: GatewayRequest, response: type[G], cache: str | None
     ) -> G:
         headers = {"Cache-Control": cache} if cache else None
         body = req.model_dump(mode="json", exclude_none=True)
-        r = await self._client.post(f"/v1/{endpoint}", json=body, headers=headers)
-        if r.status_code != 200:
-            try:
-                problem = r.json()
-            except ValueError:
-                problem = {"detail": r.text[:500]}
-            raise GatewayError(r.status_code, problem)
+        r = await self._call("POST", f"/v1/{endpoint}", json=body, headers=headers)
         return response.model_validate_json(r.content)
 
     async def direction(self, req: DirectionRequest, cache: str | None = None) -> DirectionResponse:

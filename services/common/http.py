@@ -10,6 +10,7 @@ Retries happen in the transport, so every call made with the client gets them:
 from __future__ import annotations
 
 import logging
+from typing import Any, Self
 
 import httpx
 from tenacity import (
@@ -111,3 +112,50 @@ def make_client(
         event_hooks={"request": [_add_request_id]},
         headers=headers,
     )
+
+
+class ServiceClient:
+    """Base of the typed clients of our services: one ``httpx`` client, problem+json → ``error``.
+
+    Subclasses set ``error`` (an exception built from the status and the problem body) and
+    ``retry_post`` (True only where a POST has no side effects, so a retry is harmless).
+    """
+
+    error: type[Exception] = Exception
+    retry_post: bool = False
+
+    def __init__(
+        self,
+        base_url: str,
+        timeout_s: float = 60.0,
+        retries: int = 2,
+        transport: httpx.AsyncBaseTransport | None = None,
+    ) -> None:
+        self.http = make_client(
+            base_url,
+            timeout_s=timeout_s,
+            retries=retries,
+            retry_post=self.retry_post,
+            transport=transport,
+        )
+
+    async def __aenter__(self) -> Self:
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.aclose()
+
+    async def aclose(self) -> None:
+        await self.http.aclose()
+
+    async def _call(self, method: str, path: str, **kw: Any) -> httpx.Response:
+        r = await self.http.request(method, path, **kw)
+        if r.status_code >= 400:
+            try:
+                body = r.json()
+            except ValueError:
+                body = None
+            if not isinstance(body, dict):
+                body = {"status": r.status_code, "detail": r.text[:500]}
+            raise self.error(r.status_code, body)
+        return r

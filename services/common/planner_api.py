@@ -12,7 +12,7 @@ from typing import Any, Literal
 import httpx
 from pydantic import Field
 
-from services.common.http import make_client
+from services.common.http import ServiceClient
 from services.common.schemas import Action, Box, Observation, PngB64, Strict, TaskSpec
 
 EpisodeState = Literal["running", "success", "failed"]
@@ -115,8 +115,10 @@ class PlannerError(Exception):
         self.body = body
 
 
-class PlannerClient:
+class PlannerClient(ServiceClient):
     """Typed async client of the planner; use as ``async with PlannerClient(url) as planner``."""
+
+    error = PlannerError
 
     def __init__(
         self,
@@ -125,51 +127,36 @@ class PlannerClient:
         retries: int = 0,
         transport: httpx.AsyncBaseTransport | None = None,
     ) -> None:
-        # A step POST acts on the robot: never retried by the transport.
-        self._client = make_client(
-            base_url, timeout_s=timeout_s, retries=retries, retry_post=False, transport=transport
-        )
-
-    async def __aenter__(self) -> PlannerClient:
-        return self
-
-    async def __aexit__(self, *exc: object) -> None:
-        await self._client.aclose()
-
-    async def _call(self, method: str, url: str, body: dict[str, Any] | None = None) -> bytes:
-        r = await self._client.request(method, url, json=body)
-        if r.status_code >= 400:
-            try:
-                problem = r.json()
-            except ValueError:
-                problem = {"detail": r.text[:500]}
-            raise PlannerError(r.status_code, problem)
-        return r.content
+        # A step POST acts on the robot: never retried by the transport (retry_post stays False).
+        super().__init__(base_url, timeout_s=timeout_s, retries=retries, transport=transport)
 
     async def plan(self, req: PlanRequest) -> PlanResponse:
         """One stateless planning iteration."""
         body = req.model_dump(mode="json", exclude_none=True)
-        return PlanResponse.model_validate_json(await self._call("POST", "/plan", body))
+        r = await self._call("POST", "/plan", json=body)
+        return PlanResponse.model_validate_json(r.content)
 
     async def create_episode(self, req: EpisodeCreate) -> EpisodeStatus:
         body = req.model_dump(mode="json", exclude_none=True)
-        return EpisodeStatus.model_validate_json(await self._call("POST", "/episodes", body))
+        r = await self._call("POST", "/episodes", json=body)
+        return EpisodeStatus.model_validate_json(r.content)
 
     async def step(self, episode_id: str) -> StepResult:
         """One closed-loop step: observe → plan → act."""
-        raw = await self._call("POST", f"/episodes/{episode_id}/step")
+        raw = (await self._call("POST", f"/episodes/{episode_id}/step")).content
         return StepResult.model_validate_json(raw)
 
     async def status(self, episode_id: str) -> EpisodeStatus:
-        return EpisodeStatus.model_validate_json(await self._call("GET", f"/episodes/{episode_id}"))
+        r = await self._call("GET", f"/episodes/{episode_id}")
+        return EpisodeStatus.model_validate_json(r.content)
 
     async def trace(self, episode_id: str) -> EpisodeTrace:
-        raw = await self._call("GET", f"/episodes/{episode_id}/trace")
+        raw = (await self._call("GET", f"/episodes/{episode_id}/trace")).content
         return EpisodeTrace.model_validate_json(raw)
 
     async def video(self, episode_id: str) -> bytes:
         """The episode's GIF with the boxes drawn."""
-        return await self._call("GET", f"/episodes/{episode_id}/video.gif")
+        return (await self._call("GET", f"/episodes/{episode_id}/video.gif")).content
 
     async def delete(self, episode_id: str) -> None:
         await self._call("DELETE", f"/episodes/{episode_id}")

@@ -12,15 +12,13 @@ predicted videos:
 
 from __future__ import annotations
 
-from types import TracebackType
 from typing import Any
 
-import httpx
 import numpy as np
 from pydantic import Field
 
 from services.common import codecs
-from services.common.http import make_client
+from services.common.http import ServiceClient
 from services.common.schemas import ACTION_DIM, PngB64, Strict
 
 ActionRow = list[float]
@@ -76,44 +74,11 @@ class PredictorError(Exception):
         self.problem = problem
 
 
-class PredictorClient:
+class PredictorClient(ServiceClient):
     """Typed async client (``async with PredictorClient(url) as p: await p.predict(...)``)."""
 
-    def __init__(
-        self,
-        base_url: str,
-        timeout_s: float = 60.0,
-        retries: int = 2,
-        transport: httpx.AsyncBaseTransport | None = None,
-    ) -> None:
-        # /predict has no side effects, so a POST may be retried like a GET.
-        self.http = make_client(
-            base_url, timeout_s=timeout_s, retries=retries, retry_post=True, transport=transport
-        )
-
-    async def __aenter__(self) -> PredictorClient:
-        return self
-
-    async def __aexit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        await self.aclose()
-
-    async def aclose(self) -> None:
-        await self.http.aclose()
-
-    async def _call(self, method: str, path: str, **kw: Any) -> httpx.Response:
-        r = await self.http.request(method, path, **kw)
-        if r.status_code >= 400:
-            try:
-                body: dict[str, Any] = r.json()
-            except ValueError:
-                body = {"status": r.status_code, "detail": r.text[:500]}
-            raise PredictorError(r.status_code, body)
-        return r
+    error = PredictorError
+    retry_post = True  # /predict has no side effects, so a POST may be retried like a GET
 
     async def predict(
         self, history_frames: np.ndarray, past_actions: np.ndarray, actions: np.ndarray

@@ -9,15 +9,13 @@ Endpoints (see docs/sim.md): ``GET /tasks``, ``POST /envs``, ``GET /envs/{id}``,
 
 from __future__ import annotations
 
-from types import TracebackType
 from typing import Any, Literal
 
-import httpx
 import numpy as np
 from pydantic import Field
 
 from services.common import codecs
-from services.common.http import make_client
+from services.common.http import ServiceClient
 from services.common.schemas import ACTION_DIM, Action, Box, Observation, Strict, TaskSpec, Vec3
 
 MAX_SIDE_PX = 512
@@ -135,41 +133,10 @@ class SimError(Exception):
         self.problem = problem
 
 
-class SimClient:
+class SimClient(ServiceClient):
     """Typed async client of the sim service (``async with SimClient(url) as sim: ...``)."""
 
-    def __init__(
-        self,
-        base_url: str,
-        timeout_s: float = 60.0,
-        retries: int = 2,
-        transport: httpx.AsyncBaseTransport | None = None,
-    ) -> None:
-        self.http = make_client(base_url, timeout_s=timeout_s, retries=retries, transport=transport)
-
-    async def __aenter__(self) -> SimClient:
-        return self
-
-    async def __aexit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        await self.aclose()
-
-    async def aclose(self) -> None:
-        await self.http.aclose()
-
-    async def _call(self, method: str, path: str, **kw: Any) -> httpx.Response:
-        r = await self.http.request(method, path, **kw)
-        if r.status_code >= 400:
-            try:
-                body: dict[str, Any] = r.json()
-            except ValueError:
-                body = {"status": r.status_code, "detail": r.text[:500]}
-            raise SimError(r.status_code, body)
-        return r
+    error = SimError
 
     async def tasks(self) -> TasksResponse:
         return TasksResponse.model_validate((await self._call("GET", "/tasks")).json())
