@@ -65,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--out", type=Path, default=Path("runs/demo"), help="output folder")
     ap.add_argument("--task", default="push_button")
-    ap.add_argument("--methods", default="vlmpc", help="comma-separated planner methods")
+    ap.add_argument("--methods", default="vlmpc,traj-vlmpc", help="comma-separated planner methods")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--steps", type=int, default=20, help="step limit per episode")
     ap.add_argument("--samples", type=int, default=32, help="N candidate sequences")
