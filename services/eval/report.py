@@ -5,7 +5,7 @@ from __future__ import annotations
 import csv
 import math
 from collections import defaultdict
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -118,55 +118,75 @@ def markdown_tables(
     return "\n".join(out)
 
 
-def plot_success(
-    results: Sequence[Mapping[str, Any]], tasks: Sequence[str], methods: Sequence[str], path: Path
+def _grouped_bars(
+    results: Sequence[Mapping[str, Any]],
+    tasks: Sequence[str],
+    methods: Sequence[str],
+    path: Path,
+    value: Callable[[Cell], tuple[float, float, float]],
+    ylabel: str,
+    ylim: tuple[float, float] | None = None,
 ) -> None:
+    """One bar per method in each task group; ``value(cell)`` → (height, err below, err above)."""
     cells = aggregate(results, ("method", "task"))
     ts = _order({r["task"] for r in results}, tasks)
     ms = _order({r["method"] for r in results}, methods)
     fig, ax = plt.subplots(figsize=(max(6, 1.6 * len(ts)), 4))
     width = 0.8 / max(1, len(ms))
     for i, m in enumerate(ms):
-        xs, ys, lo, hi = [], [], [], []
-        for j, t in enumerate(ts):
-            c = cells.get((m, t))
-            if c is None:
-                continue
-            a, b = wilson_interval(c.successes, c.n)
-            xs.append(j + i * width)
-            ys.append(100 * c.rate)
-            lo.append(100 * (c.rate - a))
-            hi.append(100 * (b - c.rate))
-        ax.bar(xs, ys, width, yerr=[lo, hi], capsize=2, label=m)
+        pts = [(j + i * width, value(cells[(m, t)])) for j, t in enumerate(ts) if (m, t) in cells]
+        if not pts:
+            continue
+        lo = [v[1] for _, v in pts]
+        hi = [v[2] for _, v in pts]
+        ax.bar(
+            [x for x, _ in pts],
+            [v[0] for _, v in pts],
+            width,
+            yerr=[lo, hi] if any(lo) or any(hi) else None,
+            capsize=2,
+            label=m,
+        )
     ax.set_xticks([j + 0.4 - width / 2 for j in range(len(ts))], ts, rotation=20)
-    ax.set_ylabel("success rate % (95 % Wilson CI)")
-    ax.set_ylim(0, 105)
+    ax.set_ylabel(ylabel)
+    if ylim:
+        ax.set_ylim(*ylim)
     ax.legend(fontsize=7, ncols=3)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def _rate_with_ci(c: Cell) -> tuple[float, float, float]:
+    a, b = wilson_interval(c.successes, c.n)
+    return (100 * c.rate, 100 * (c.rate - a), 100 * (b - c.rate))
+
+
+def plot_success(
+    results: Sequence[Mapping[str, Any]], tasks: Sequence[str], methods: Sequence[str], path: Path
+) -> None:
+    _grouped_bars(
+        results,
+        tasks,
+        methods,
+        path,
+        _rate_with_ci,
+        "success rate % (95 % Wilson CI)",
+        ylim=(0, 105),
+    )
 
 
 def plot_time(
     results: Sequence[Mapping[str, Any]], tasks: Sequence[str], methods: Sequence[str], path: Path
 ) -> None:
-    cells = aggregate(results, ("method", "task"))
-    ts = _order({r["task"] for r in results}, tasks)
-    ms = _order({r["method"] for r in results}, methods)
-    fig, ax = plt.subplots(figsize=(max(6, 1.6 * len(ts)), 4))
-    width = 0.8 / max(1, len(ms))
-    for i, m in enumerate(ms):
-        pts = [
-            (j + i * width, cells[(m, t)].mean_time_s) for j, t in enumerate(ts) if (m, t) in cells
-        ]
-        if pts:
-            ax.bar([p[0] for p in pts], [p[1] for p in pts], width, label=m)
-    ax.set_xticks([j + 0.4 - width / 2 for j in range(len(ts))], ts, rotation=20)
-    ax.set_ylabel("mean episode wall time (s)")
-    ax.legend(fontsize=7, ncols=3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _grouped_bars(
+        results,
+        tasks,
+        methods,
+        path,
+        lambda c: (c.mean_time_s, 0.0, 0.0),
+        "mean episode wall time (s)",
+    )
 
 
 def plot_latency(results: Sequence[Mapping[str, Any]], methods: Sequence[str], path: Path) -> None:

@@ -13,9 +13,12 @@ import time
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 from email.utils import parsedate_to_datetime
-from typing import TypeVar
+from typing import TYPE_CHECKING, TypeVar
 
 import httpx
+
+if TYPE_CHECKING:
+    from services.vlm_gateway.settings import GatewaySettings
 
 T = TypeVar("T")
 log = logging.getLogger(__name__)
@@ -109,6 +112,15 @@ class RetryPolicy:
     max_retry_after_s: float = 30.0
     """A ``Retry-After`` longer than this is not waited for: the caller gets a 503 at once."""
 
+    @classmethod
+    def from_settings(cls, s: GatewaySettings) -> RetryPolicy:
+        return cls(
+            s.upstream_retries,
+            s.upstream_backoff_s,
+            s.upstream_max_backoff_s,
+            s.upstream_max_retry_after_s,
+        )
+
     def delay_s(self, attempt: int, err: UpstreamError) -> float:
         base = float(min(self.max_backoff_s, self.backoff_s * 2**attempt))
         jittered = base * (0.5 + random.random() / 2)  # "equal jitter": spread retries out
@@ -134,6 +146,10 @@ class CircuitBreaker:
         self.reset_s = reset_s
         self.failures = 0
         self.opened_at: float | None = None
+
+    @classmethod
+    def from_settings(cls, name: str, s: GatewaySettings) -> CircuitBreaker:
+        return cls(name, s.breaker_threshold, s.breaker_reset_s)
 
     @property
     def state(self) -> str:

@@ -2,15 +2,14 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 
-from services.sim.tasks.base import Task, Waypoint, colour, const, register, sample_xy
+from services.sim.tasks.base import Waypoint, colour, const, register, sample_xy
 from services.sim.tasks.put_in_bowl import bowl_shapes
 from services.sim.tasks.wipe_spill import (
     WIPED_FRACTION,
     Spill,
+    SpillTask,
     add_towel,
     arrange_wiped,
     clear_of_sweep,
@@ -24,7 +23,7 @@ ON_PLATE_RADIUS_M = 0.06
 
 
 @register
-class LongHorizon(Task):
+class LongHorizon(SpillTask):
     name = "long_horizon"
     n_subgoals = 2
     step_limit = 200
@@ -80,18 +79,6 @@ class LongHorizon(Task):
 
     def subgoals(self) -> list[bool]:
         return [self.on_plate(), self.spill.fraction() >= WIPED_FRACTION]
-
-    def segments(self) -> dict[str, list[tuple[int, int]]]:
-        seg = super().segments()
-        seg["spill"] = [(self.world.uid(n), -1) for n in self.spill.names]
-        return seg
-
-    def positions(self) -> dict[str, np.ndarray]:
-        return {**super().positions(), "spill": np.array([*self.spill.center, 0.0])}
-
-    def set_state(self, state: dict[str, Any]) -> None:
-        super().set_state(state)
-        self.spill.sync()
 
     def arrange_goal(self) -> None:
         q = self.world.position("plate")

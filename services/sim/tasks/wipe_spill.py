@@ -106,8 +106,27 @@ def wipe_legs(task: Task, spill: Spill) -> list[Waypoint]:
     ]
 
 
+class SpillTask(Task):
+    """A task with a spill: its tiles are one segmentation class and one position; restores
+    re-read which tiles are wiped."""
+
+    spill: Spill
+
+    def segments(self) -> dict[str, list[tuple[int, int]]]:
+        seg = super().segments()
+        seg["spill"] = [(self.world.uid(n), -1) for n in self.spill.names]
+        return seg
+
+    def positions(self) -> dict[str, np.ndarray]:
+        return {**super().positions(), "spill": np.array([*self.spill.center, 0.0])}
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        super().set_state(state)
+        self.spill.sync()
+
+
 @register
-class WipeSpill(Task):
+class WipeSpill(SpillTask):
     name = "wipe_spill"
     n_subgoals = 2
     step_limit = 120
@@ -156,18 +175,6 @@ class WipeSpill(Task):
 
     def interference_moved(self) -> bool:
         return self.moved_m("bottle") > INTERFERENCE_TOL_M
-
-    def segments(self) -> dict[str, list[tuple[int, int]]]:
-        seg = super().segments()
-        seg["spill"] = [(self.world.uid(n), -1) for n in self.spill.names]
-        return seg
-
-    def positions(self) -> dict[str, np.ndarray]:
-        return {**super().positions(), "spill": np.array([*self.spill.center, 0.0])}
-
-    def set_state(self, state: dict[str, Any]) -> None:
-        super().set_state(state)
-        self.spill.sync()
 
     def arrange_goal(self) -> None:
         arrange_wiped(self, self.spill)

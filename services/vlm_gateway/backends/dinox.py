@@ -52,15 +52,8 @@ class DinoXBackend:
     def __init__(self, settings: GatewaySettings) -> None:
         self.settings = settings
         self.model = settings.dinox_model
-        self.policy = RetryPolicy(
-            settings.upstream_retries,
-            settings.upstream_backoff_s,
-            settings.upstream_max_backoff_s,
-            settings.upstream_max_retry_after_s,
-        )
-        self.breaker = CircuitBreaker(
-            self.name, settings.breaker_threshold, settings.breaker_reset_s
-        )
+        self.policy = RetryPolicy.from_settings(settings)
+        self.breaker = CircuitBreaker.from_settings(self.name, settings)
         self.client = make_client(
             settings.dinox_base_url.rstrip("/"), timeout_s=settings.upstream_timeout_s, retries=0
         )

@@ -100,15 +100,8 @@ class OpenAIBackend:
         self.key_env = settings.openai_key_env if key_env is None else key_env
         self.structured = settings.openai_structured_output if structured is None else structured
         self.prompts = PromptRegistry(pinned=settings.prompt_versions)
-        self.policy = RetryPolicy(
-            settings.upstream_retries,
-            settings.upstream_backoff_s,
-            settings.upstream_max_backoff_s,
-            settings.upstream_max_retry_after_s,
-        )
-        self.breaker = CircuitBreaker(
-            self.name, settings.breaker_threshold, settings.breaker_reset_s
-        )
+        self.policy = RetryPolicy.from_settings(settings)
+        self.breaker = CircuitBreaker.from_settings(self.name, settings)
         # retries live in call_with_retries (they honour Retry-After), not in the transport
         self.client = make_client(self.base_url, timeout_s=settings.upstream_timeout_s, retries=0)
         self.on_call: UpstreamStats = lambda kind, seconds: None
