@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -81,6 +82,38 @@ class ActConv(nn.Module):
         return self.prelu(self.conv(x) + self.act(cond)[:, :, None, None])
 
 
+def _subpixel_taps() -> Tensor:
+    """``S[a, d, k]`` = 1 where output phase ``a`` reads input offset ``d−1`` through tap ``k``.
+
+    A ConvTranspose2d(k=4, s=2, p=1) writes output row ``2i+a`` from input rows ``i+d−1`` with
+    tap ``k = 2(i−j)+a+1``: phase 0 uses (d=0, k=3), (d=1, k=1); phase 1 uses (d=1, k=2),
+    (d=2, k=0).
+    """
+    taps = torch.zeros(2, 3, 4)
+    for a, d, k in ((0, 0, 3), (0, 1, 1), (1, 1, 2), (1, 2, 0)):
+        taps[a, d, k] = 1.0
+    return taps
+
+
+_TAPS = _subpixel_taps()
+
+
+def up_conv(x: Tensor, deconv: nn.ConvTranspose2d) -> Tensor:
+    """``deconv(x)`` for a 4×4, stride-2, padding-1 transposed conv, computed exactly as a 3×3
+    conv to 4× the channels at the input resolution followed by a pixel shuffle.
+
+    The transposed conv spends most of its time scattering a few output channels at full
+    resolution (measured 7 ms of a 21 ms block at N=64); the sub-pixel form is one dense conv.
+    """
+    w = deconv.weight  # [cin, cout, 4, 4]
+    cout = w.shape[1]
+    taps = _TAPS.to(w)
+    # W'[co, a, b, ci, dy, dx] = Σ_{ky,kx} S[a,dy,ky] · S[b,dx,kx] · W[ci, co, ky, kx]
+    w3 = torch.einsum("ayk,bxl,cokl->oabcyx", taps, taps, w).reshape(4 * cout, w.shape[0], 3, 3)
+    bias = None if deconv.bias is None else deconv.bias.repeat_interleave(4)
+    return F.pixel_shuffle(F.conv2d(x, w3, bias, padding=1), 2)
+
+
 class MVFB(nn.Module):
     """One multi-scale voxel-flow block: a coarse path at 1/(4·scale) and a full-res path."""
 
@@ -110,8 +143,7 @@ class MVFB(nn.Module):
         f = self.conv_sq(self.convblock(f) + f)
         f = F.interpolate(f, scale_factor=2 * s, mode="bilinear", align_corners=False)
         g = self.convblock1(self.conv1(x, cond))
-        out: Tensor = self.lastconv(torch.cat((f, g), 1))
-        return out
+        return up_conv(torch.cat((f, g), 1), self.lastconv)
 
 
 class Routing(nn.Module):
@@ -138,27 +170,31 @@ def _make_base_grid(h: int, w: int, device: torch.device) -> tuple[Tensor, Tenso
         torch.linspace(-1, 1, w, device=device),
         indexing="ij",
     )
-    norm = torch.tensor([2.0 / max(w - 1, 1), 2.0 / max(h - 1, 1)], device=device)
-    return torch.stack((xs, ys), -1)[None, :, :, None, :], norm
+    # (x, y) twice: one grid per history frame, filled by one fused multiply-add
+    base = torch.stack((xs, ys, xs, ys), -1)
+    norm = torch.tensor([2.0 / max(w - 1, 1), 2.0 / max(h - 1, 1)] * 2, device=device)
+    return base, norm
 
 
-def warp_pair(imgs2: Tensor, flow: Tensor) -> Tensor:
-    """Backward-warp both history frames in one call: ``out_k(p) = img_k(p + flow_k(p))``.
+def warp_pair(img0: Tensor, img1: Tensor, flow: Tensor) -> Tensor:
+    """Backward-warp both history frames: ``out_k(p) = img_k(p + flow_k(p))``.
 
-    ``imgs2`` ``[2B, 3, H, W]`` (img0, img1 interleaved per sample), ``flow`` ``[B, 4, H, W]`` in
-    pixels → ``[B, 6, H, W]`` = (warp(img0), warp(img1)); bilinear, border padding.
+    ``flow`` ``[B, 4, H, W]`` in pixels (frame 0's xy, then frame 1's) → ``[B, 6, H, W]`` =
+    (warp(img0), warp(img1)); bilinear, border padding. The grid is built from a contiguous
+    copy of the flow: broadcasting over a strided channel slice is several times slower.
     """
-    b, _, h, w = flow.shape
+    _, _, h, w = flow.shape
     key = (h, w, flow.device)
     if key not in _base_grid:
         # a normal tensor even when first built under inference_mode: training reuses it
         with torch.inference_mode(False):
             _base_grid[key] = _make_base_grid(h, w, flow.device)
     base, norm = _base_grid[key]
-    f = flow.permute(0, 2, 3, 1).reshape(b, h, w, 2, 2)  # (..., frame, xy)
-    grid = (base + f * norm).permute(0, 3, 1, 2, 4).reshape(2 * b, h, w, 2)
-    out = F.grid_sample(imgs2, grid, mode="bilinear", padding_mode="border", align_corners=True)
-    return out.reshape(b, 6, h, w)
+    grid = torch.addcmul(base, flow.permute(0, 2, 3, 1).contiguous(), norm)
+    kw: dict[str, Any] = {"mode": "bilinear", "padding_mode": "border", "align_corners": True}
+    w0 = F.grid_sample(img0, grid[..., :2], **kw)
+    w1 = F.grid_sample(img1, grid[..., 2:], **kw)
+    return torch.cat((w0, w1), 1)
 
 
 def merge(warped: Tensor, mask: Tensor) -> Tensor:
@@ -172,11 +208,6 @@ def initial_flow_mask(img: Tensor) -> Tensor:
     fm = img.new_zeros(img.shape[0], OUT_CH, *img.shape[2:])
     fm[:, FLOW_CH:] = MASK_INIT
     return fm
-
-
-def pair(img0: Tensor, img1: Tensor) -> Tensor:
-    """``[B,3,H,W]`` ×2 → ``[2B,3,H,W]`` interleaved, the layout :func:`warp_pair` takes."""
-    return torch.stack((img0, img1), 1).flatten(0, 1)
 
 
 class DMVFNAct(nn.Module):
@@ -212,7 +243,6 @@ class DMVFNAct(nn.Module):
 
         ``gates`` ``[B, 9]`` overrides the routing (1 = run), e.g. all ones for a dense pass.
         """
-        imgs2 = pair(img0, img1)
         base = torch.cat((img0, img1), 1)
         if gates is None:
             p = self.route_probs(img0, img1, cond)
@@ -221,14 +251,14 @@ class DMVFNAct(nn.Module):
         outs = []
         for i, block in enumerate(self.blocks):
             fm = fm + block(torch.cat((base, warped, fm), 1), cond) * gates[:, i, None, None, None]
-            warped = warp_pair(imgs2, fm[:, :FLOW_CH])
+            warped = warp_pair(img0, img1, fm[:, :FLOW_CH])
             outs.append(merge(warped, fm[:, FLOW_CH:]))
         return outs
 
-    def _step(self, i: int, x: Tensor, imgs2: Tensor, cond: Tensor) -> None:
+    def _step(self, i: int, x: Tensor, img0: Tensor, img1: Tensor, cond: Tensor) -> None:
         """Block i on the in-place state ``x`` (inference only: no autograd through it)."""
         x[:, FLOW_MASK] += self.blocks[i](x, cond)
-        x[:, WARPED] = warp_pair(imgs2, x[:, FLOW])
+        x[:, WARPED] = warp_pair(img0, img1, x[:, FLOW])
 
     @torch.inference_mode()
     def infer(self, img0: Tensor, img1: Tensor, cond: Tensor, active: Tensor | None) -> Tensor:
@@ -236,21 +266,19 @@ class DMVFNAct(nn.Module):
 
         Block i runs only on the samples whose route selects it, so skipped blocks cost nothing.
         """
-        b, _, h, w = img0.shape
-        imgs2 = pair(img0, img1)
         x = torch.cat((img0, img1, img0, img1, initial_flow_mask(img0)), 1).contiguous(
             memory_format=torch.channels_last
         )
         for i in range(len(self.blocks)):
             if active is None or bool(active[:, i].all()):
-                self._step(i, x, imgs2, cond)
+                self._step(i, x, img0, img1, cond)
                 continue
             idx = active[:, i].nonzero().squeeze(1)
             if idx.numel() == 0:
                 continue
             sub = x.index_select(0, idx)
-            sub2 = imgs2.view(b, 2, 3, h, w).index_select(0, idx).flatten(0, 1)
-            self._step(i, sub, sub2, cond.index_select(0, idx))
+            pick = [t.index_select(0, idx) for t in (img0, img1, cond)]
+            self._step(i, sub, *pick)
             x.index_copy_(0, idx, sub)
         return merge(x[:, WARPED], x[:, MASK])
 

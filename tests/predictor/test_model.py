@@ -5,7 +5,14 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from services.predictor.model import CONFIGS, DMVFNAct, ModelConfig, parameter_count
+from services.predictor.model import (
+    CONFIGS,
+    DMVFNAct,
+    ModelConfig,
+    parameter_count,
+    up_conv,
+    warp_pair,
+)
 from tests.predictor.conftest import SMALL, randomised
 
 
@@ -155,3 +162,27 @@ def test_configs_and_parameter_counts() -> None:
     assert parameter_count(lean) < parameter_count(ref) / 4
     cfg = ModelConfig.from_dict(CONFIGS["lean"].to_dict())
     assert cfg == CONFIGS["lean"]
+
+
+def test_sub_pixel_conv_equals_the_transposed_conv_it_replaces() -> None:
+    torch.manual_seed(0)
+    deconv = torch.nn.ConvTranspose2d(12, 5, 4, 2, 1)
+    x = torch.randn(2, 12, 9, 7)
+    out = up_conv(x, deconv)
+    assert out.shape == (2, 5, 18, 14)
+    torch.testing.assert_close(out, deconv(x), atol=1e-5, rtol=1e-5)
+    # gradients reach the transposed conv's parameters, so training uses the same path
+    out.sum().backward()
+    assert deconv.weight.grad is not None and deconv.weight.grad.abs().sum() > 0
+
+
+def test_warp_moves_each_frame_by_its_own_flow() -> None:
+    img = torch.zeros(1, 3, 16, 16)
+    img[..., 5, 7] = 1.0  # one bright pixel at (x=7, y=5)
+    flow = torch.zeros(1, 4, 16, 16)
+    flow[:, 0] = 2.0  # frame 0 sampled 2 px to the right: the dot appears at x=5
+    flow[:, 3] = -1.0  # frame 1 sampled 1 px up: the dot appears at y=6
+    out = warp_pair(img, img, flow)
+    assert out.shape == (1, 6, 16, 16)
+    assert out[0, 0].argmax().item() == 5 * 16 + 5
+    assert out[0, 3].argmax().item() == 6 * 16 + 7
