@@ -38,8 +38,16 @@ class PlannerSettings(ServiceSettings):
     w_r: float = Field(default=0.05, ge=0, description="Eq. 2: radians per step per direction")
     w_vlm: float = Field(default=0.5, ge=0, description="Eq. 3: weight of μ_VLM")
     w_sub: float = Field(default=0.5, ge=0, description="Eq. 3: weight of μ_sub (warm start)")
-    sigma_m: float = Field(default=0.01, ge=0, description="Σ: translation noise std, metres")
-    sigma_r: float = Field(default=0.02, ge=0, description="Σ: rotation noise std, radians")
+    sigma_m: float = Field(
+        default=0.005,
+        ge=0,
+        description="Σ: translation noise std, metres (w_m / 4: the VLM's direction leads)",
+    )
+    sigma_r: float = Field(
+        default=0.005,
+        ge=0,
+        description="Σ: rotation noise std, radians (no cost ranks rotations: noise is drift)",
+    )
     noise_beta: float = Field(
         default=0.5, ge=0, lt=1, description="time correlation n_t = β n_{t-1} + (1-β) ε (VP²)"
     )

@@ -9,13 +9,18 @@ Inputs are boxes found in the image (by any locator) and, when depth and camera 
   ``reach X`` when the gripper is at X, ``place X → Y`` /
   ``push X → region`` when X's centre lies inside Y. The sub-goal is X for pick/reach/push
   and Y for place/wipe/push-to-region.
-* Switcher (w_D of Eq. 14): 1 with a goal image, a single sub-goal and nothing to avoid; 0.5 with a
-  goal image on the last sub-goal of a multi-step task or with interference objects; 0 without a
-  goal image or while intermediate sub-goals remain (the pixel cost would pull the end effector
-  straight to the final state).
-* Direction (Eq. 1): sign of the sub-goal − end-effector offset per world axis (3-D when depth
-  and camera are given, else through the camera's projected axes), with a dead band; the
-  gripper closes at a pick target and opens over a place target.
+* Switcher (w_D of Eq. 14): 0.5 with a goal image on the last (or only) sub-goal: the goal image
+  and the sub-goal agree, and the pixel distance over a 64×64 prediction cannot see the last
+  centimetres of a press or a grasp on its own (pixel cost alone pressed 1 of 2 buttons that the
+  mix pressed); 0 without a goal image or while intermediate sub-goals remain (the pixel cost
+  would pull the end effector straight to the final state); 1 for a goal image alone.
+* Direction (Eq. 1): sign of the offset from the end effector to where it should go next, per
+  world axis (3-D when depth and camera are given, else through the camera's projected axes),
+  with a dead band. Picks and presses travel at hover height until within ``grasp_m`` of the
+  target, then descend; a press aims ``press_depth_m`` below the part it presses, with the
+  fingers closed (open fingers straddle a button cap); a pick closes when the fingertips reach
+  the target, and a place opens over the destination. A pick target hidden behind the gripper
+  is under it: descend with open fingers to grasp height above the table, then close.
 """
 
 from __future__ import annotations
@@ -30,7 +35,7 @@ from services.common.schemas import Box
 from services.vlm_gateway.scene import GRIPPER, OFF_TABLE
 
 RULES_ID = "local-rules"
-RULES_VERSION = 1
+RULES_VERSION = 2
 """Bumped when a rule changes (the prompt id/version of answers the rules give)."""
 
 
@@ -50,6 +55,12 @@ class RuleParams:
     push_height_m: float = 0.04
     """Fingertips within this height of a pushed object are low enough to push it."""
     deadband_px: float = 2.0
+    press_depth_m: float = 0.02
+    """A press aims this far below the pressed part's centre, so it keeps pushing until it gives."""
+    table_z_m: float = 0.0
+    """Height of the table top in the world frame the camera pose is given in."""
+    grasp_height_m: float = 0.03
+    """Fingertips this low above the table are at the height of an object hidden under them."""
 
 
 @dataclass
@@ -58,6 +69,8 @@ class SceneState:
     centres: dict[str, np.ndarray] = field(default_factory=dict)
     """World-frame centres (metres), only when depth and camera were sent."""
     hints: dict[str, bool | int | float | str] = field(default_factory=dict)
+    hidden: set[str] = field(default_factory=set)
+    """Objects not seen and assumed behind the gripper (:func:`fill_occluded`)."""
 
 
 REGION_FRACTIONS: dict[str, tuple[float, float, float, float]] = {
@@ -152,6 +165,7 @@ def fill_occluded(subtasks: list[SubTask], s: SceneState) -> list[str]:
             if GRIPPER in s.centres:
                 s.centres[name] = s.centres[GRIPPER].copy()
             hidden.append(name)
+    s.hidden.update(hidden)
     return hidden
 
 
@@ -175,13 +189,17 @@ def switch_weight(subtasks: list[SubTask], index: int, has_goal: bool) -> tuple[
         return 0.0, "no goal image: the pixel cost is undefined"
     goals = {sub_goal_of(t) for t in subtasks}
     avoid = {a for t in subtasks for a in t.avoid}
-    if len(goals) == 1 and not avoid:
-        return 1.0, "single sub-goal and nothing to avoid: the goal image says it all"
-    if len(goals) == 1:
-        return 0.5, "single sub-goal with interference objects: both costs"
-    if index == len(subtasks) - 1:
-        return 0.5, "last sub-goal of a multi-step task: goal image and sub-goal agree"
+    if not subtasks:
+        return 1.0, "a goal image and no instruction: the goal image says it all"
+    if len(goals) == 1 or index == len(subtasks) - 1:
+        why = " and interference to avoid" if avoid else ""
+        return 0.5, f"last sub-goal{why}: goal image and sub-goal agree, both costs"
     return 0.0, "intermediate sub-goal: the goal image would skip it"
+
+
+def is_press(task: SubTask) -> bool:
+    """A push with nowhere to go ("press the red button"): push down on it."""
+    return task.verb == "push" and not task.destination
 
 
 def _signs(delta: np.ndarray, deadband: float) -> list[int]:
@@ -241,9 +259,16 @@ def _offset_3d(
     goal = s.centres.get(goal_name)
     if goal is None:
         return None
-    delta = np.asarray(goal - ee)
-    if task.verb in ("pick", "place") and float(np.hypot(delta[0], delta[1])) > p.near_m:
-        delta[2] += p.hover_m  # travel above the target, descend once over it
+    if task.verb == "pick" and goal_name in s.hidden:
+        # under the gripper: straight down to grasp height (then close, see `direction`)
+        return np.array([0.0, 0.0, min(0.0, p.table_z_m + p.grasp_height_m - float(ee[2]))])
+    delta = np.asarray(goal - ee, dtype=np.float64)
+    pressing = is_press(task)
+    if pressing:
+        delta[2] -= p.press_depth_m
+    far = float(np.hypot(delta[0], delta[1])) > p.grasp_m
+    if far and (task.verb in ("pick", "place") or pressing):
+        delta[2] += p.hover_m + (p.press_depth_m if pressing else 0.0)  # travel above it
     return delta
 
 
@@ -257,8 +282,10 @@ def direction(
     default_depth_m: float = 1.0,
 ) -> DirectionResult:
     """φs (Eq. 1) as a rule: signs of the offset from the end effector to where it goes next."""
-    close = task.verb in ("place", "wipe") or (
-        task.verb == "pick" and _near(goal_name, GRIPPER, s, p)
+    close = (
+        task.verb in ("place", "wipe")
+        or is_press(task)
+        or (task.verb == "pick" and _near(goal_name, GRIPPER, s, p))
     )
     ee_box, goal_box = s.boxes.get(GRIPPER), region_box(goal_name, s.boxes)
     if ee_box is None or goal_box is None:
@@ -269,8 +296,9 @@ def direction(
     delta = _offset_3d(task, nxt, goal_name, s, p)
     if delta is not None:
         horiz = float(np.hypot(delta[0], delta[1]))
-        if task.verb == "pick":
-            close = float(np.linalg.norm(delta)) < p.grasp_m or (_hint(s, "grasped") is True)
+        if task.verb == "pick":  # close with the fingertips at the target's height
+            low = delta[2] > -p.deadband_m if goal_name not in s.hidden else delta[2] > -1e-3
+            close = (horiz < p.grasp_m and low) or _hint(s, "grasped") is True
         if task.verb == "place":
             close = not (horiz < p.grasp_m)  # open once over the destination
         signs = _signs(delta, p.deadband_m)

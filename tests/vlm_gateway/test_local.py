@@ -152,8 +152,9 @@ def test_switch_weights() -> None:
     push_off = [
         SubTask(verb="push", target="flat_block", destination="off_table", avoid=["upright_block"])
     ]
-    assert rules.switch_weight(button, 0, has_goal=True)[0] == 1.0
+    assert rules.switch_weight(button, 0, has_goal=True)[0] == 0.5
     assert rules.switch_weight(button, 0, has_goal=False)[0] == 0.0
+    assert rules.switch_weight([], 0, has_goal=True)[0] == 1.0
     assert rules.switch_weight(pick_place, 0, has_goal=True)[0] == 0.0
     assert rules.switch_weight(pick_place, 1, has_goal=True)[0] == 0.5
     assert rules.switch_weight(push_off, 0, has_goal=True)[0] == 0.5
@@ -161,12 +162,45 @@ def test_switch_weights() -> None:
 
 def test_direction_points_from_the_end_effector_to_the_sub_goal_in_3d() -> None:
     p = rules.RuleParams()
-    s = _state(gripper=(0.5, 0.0, 0.30), red_button=(0.6, -0.1, 0.30))
-    d = rules.direction(SubTask(verb="push", target="red_button"), "red_button", s, p, None)
-    assert (d.dx, d.dy, d.dz) == (1, -1, 0)
+    press = SubTask(verb="push", target="red_button")
+    # far from the button: travel at hover height, fingers closed
+    s = _state(gripper=(0.5, 0.0, 0.30), red_button=(0.6, -0.1, 0.03))
+    d = rules.direction(press, "red_button", s, p, None)
+    assert (d.dx, d.dy, d.dz, d.g) == (1, -1, -1, 1)
+    s = _state(gripper=(0.5, 0.0, 0.10), red_button=(0.6, -0.1, 0.03))
+    assert rules.direction(press, "red_button", s, p, None).dz == 0  # at hover height
+    # over the cap, even with the fingertips already at the cap's centre: keep pushing down
+    s = _state(gripper=(0.6, -0.1, 0.035), red_button=(0.6, -0.1, 0.03))
+    d = rules.direction(press, "red_button", s, p, None)
+    assert (d.dx, d.dy, d.dz, d.g) == (0, 0, -1, 1)
+
+
+def test_pick_descends_over_the_target_and_closes_at_its_height() -> None:
+    p = rules.RuleParams()
+    pick = SubTask(verb="pick", target="cube")
+    s = _state(gripper=(0.5, 0.0, 0.10), cube=(0.6, -0.1, 0.02))
+    d = rules.direction(pick, "cube", s, p, None)
+    assert (d.dx, d.dy, d.dz, d.g) == (1, -1, 0, 0)  # 8 cm hover: level, open
     s = _state(gripper=(0.6, -0.1, 0.10), cube=(0.6, -0.1, 0.02))
-    d = rules.direction(SubTask(verb="pick", target="cube"), "cube", s, p, None)
+    d = rules.direction(pick, "cube", s, p, None)
     assert (d.dx, d.dy, d.dz, d.g) == (0, 0, -1, 0)
+    s = _state(gripper=(0.6, -0.1, 0.045), cube=(0.6, -0.1, 0.02))
+    assert rules.direction(pick, "cube", s, p, None).g == 0  # 2.5 cm above: not yet
+    s = _state(gripper=(0.61, -0.1, 0.03), cube=(0.6, -0.1, 0.02))
+    assert rules.direction(pick, "cube", s, p, None).g == 1
+
+
+def test_a_pick_target_hidden_under_the_gripper_is_grasped_from_above() -> None:
+    p = rules.RuleParams()
+    plan = [SubTask(verb="pick", target="cube")]
+    s = _state(gripper=(0.6, -0.1, 0.09))
+    assert rules.fill_occluded(plan, s) == ["cube"] and s.hidden == {"cube"}
+    d = rules.direction(plan[0], "cube", s, p, None)
+    assert (d.dx, d.dy, d.dz, d.g) == (0, 0, -1, 0)  # down with open fingers
+    s = _state(gripper=(0.6, -0.1, 0.028))
+    rules.fill_occluded(plan, s)
+    d = rules.direction(plan[0], "cube", s, p, None)
+    assert (d.dx, d.dy, d.dz, d.g) == (0, 0, 0, 1)  # at grasp height: close
 
 
 async def test_localize_and_direction_on_a_sim_scene_with_depth() -> None:
