@@ -35,7 +35,7 @@ from services.common.schemas import Box
 from services.vlm_gateway.scene import GRIPPER, OFF_TABLE
 
 RULES_ID = "local-rules"
-RULES_VERSION = 2
+RULES_VERSION = 3
 """Bumped when a rule changes (the prompt id/version of answers the rules give)."""
 
 
@@ -60,6 +60,10 @@ class RuleParams:
     table_z_m: float = 0.0
     """Height of the table top in the world frame the camera pose is given in."""
     grasp_height_m: float = 0.03
+    flat_m: float = 0.01
+    """A target whose centre is this close to the table top is flat (a towel)."""
+    flat_grasp_m: float = 0.04
+    """A flat target is grasped with the fingertips seen this far above its centre."""
     """Fingertips this low above the table are at the height of an object hidden under them."""
 
 
@@ -297,12 +301,17 @@ def direction(
     if delta is not None:
         horiz = float(np.hypot(delta[0], delta[1]))
         if task.verb == "pick":  # close with the fingertips at the target's height
-            low = delta[2] > -p.deadband_m if goal_name not in s.hidden else delta[2] > -1e-3
+            # a flat target (its centre at the table): the fingertips seen over it cannot get
+            # closer than the height of the fingers' pads
+            goal_z = float(s.centres[goal_name][2]) if goal_name in s.centres else np.inf
+            tol = p.flat_grasp_m if goal_z < p.table_z_m + p.flat_m else p.deadband_m
+            low = delta[2] > -tol if goal_name not in s.hidden else delta[2] > -1e-3
             close = (horiz < p.grasp_m and low) or _hint(s, "grasped") is True
         if task.verb == "place":
             close = not (horiz < p.grasp_m)  # open once over the destination
         signs = _signs(delta, p.deadband_m)
-        why = f"3-D offset to {goal_name}: {np.round(delta, 3).tolist()} m"
+        ee_z = float(s.centres[GRIPPER][2])
+        why = f"3-D offset to {goal_name}: {np.round(delta, 3).tolist()} m, fingertips z {ee_z:.3f}"
     else:
         depth = default_depth_m
         if camera is not None and GRIPPER in s.centres:

@@ -299,3 +299,13 @@ async def test_every_endpoint_answers_with_the_metadata(image_b64: str) -> None:
         again = request(image_b64, prompt="orange cube . blue bowl . gripper")
         r = await client.post("/v1/detect", json=again)
         assert r.json()["cache"] == "hit"
+
+
+def test_a_flat_target_is_grasped_with_the_fingertips_seen_above_it() -> None:
+    p = rules.RuleParams()
+    pick = SubTask(verb="pick", target="towel")
+    # a towel's centre lies at the table: fingertips 3.5 cm above it are as low as they get
+    s = _state(gripper=(0.6, -0.1, 0.038), towel=(0.6, -0.1, 0.003))
+    assert rules.direction(pick, "towel", s, p, None).g == 1
+    s = _state(gripper=(0.6, -0.1, 0.038), cube=(0.6, -0.1, 0.003 + p.flat_m))
+    assert rules.direction(SubTask(verb="pick", target="cube"), "cube", s, p, None).g == 0
