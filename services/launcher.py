@@ -12,6 +12,7 @@ import argparse
 import contextlib
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -78,7 +79,21 @@ class Stack:
             self.cache = "in-process (REDIS_URL unset or unreachable)"
         return env
 
+    def busy_ports(self) -> list[str]:
+        """Services whose port something already listens on (an earlier stack left running)."""
+        busy = []
+        for name, port in self.ports.items():
+            with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+                sock.settimeout(0.5)
+                if sock.connect_ex(("127.0.0.1", port)) == 0:
+                    busy.append(f"{name} :{port}")
+        return busy
+
     def start(self) -> None:
+        # otherwise /readyz would be answered by whatever holds the port, and the run would use
+        # that stack (its code, its settings) without a word
+        if busy := self.busy_ports():
+            raise RuntimeError(f"ports already in use: {', '.join(busy)} (stop that stack first)")
         env = self.child_env()
         for name in self.ports:
             out: int | object = subprocess.DEVNULL

@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import httpx
+import pytest
 
 from services.launcher import SERVICES, Stack
 
@@ -82,3 +84,14 @@ def test_ctrl_c_stops_every_service(tmp_path: Path) -> None:
     assert proc.wait(timeout=30) == 0
     assert "stopped all services" in proc.stdout.read()
     assert not (_service_pids() - before)
+
+
+def test_a_port_already_listened_on_is_refused_before_anything_starts() -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        sock.listen()
+        port = sock.getsockname()[1]
+        stack = Stack(ports={"sim": port})
+        with pytest.raises(RuntimeError, match=f"sim :{port}"):
+            stack.start()
+        assert stack.procs == {}

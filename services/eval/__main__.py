@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import signal
 import sys
 from pathlib import Path
 
@@ -106,12 +107,19 @@ def main(argv: list[str] | None = None) -> int:
     if args.launch:
         from services.launcher import SERVICES, Stack
 
+        # SIGTERM (kill, a CI timeout) unwinds like Ctrl-C, so the stack's processes go too
+        signal.signal(signal.SIGTERM, _raise_interrupt)
+
         ports = {name: port - 8000 + args.base_port for name, port in SERVICES.items()}
         with Stack(ports=ports, log_dir=run_dir.path / "logs", ready_timeout_s=300) as stack:
             go(stack.urls()["planner"], stack.urls()["vlm_gateway"])
     else:
         go(planner_url, urls.gateway_url)
     return 0
+
+
+def _raise_interrupt(signum: int, _frame: object) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
 
 
 if __name__ == "__main__":
