@@ -27,6 +27,7 @@ from services.planner.base import Clients, EpisodeContext, History, Planner, mak
 from services.planner.deps import DependencyError, call
 from services.planner.render import draw_boxes, encode_gif
 from services.planner.settings import PlannerSettings
+from services.planner.traj.config import TrajConfig
 
 PARAMS_FORBIDDEN = {"host", "port", "log_level", "runs_dir", "max_episodes", "default_method"}
 
@@ -36,12 +37,21 @@ class EpisodeConflict(Exception):
 
 
 def episode_settings(base: PlannerSettings, params: dict[str, Any]) -> PlannerSettings:
-    """``base`` with per-request overrides of planning hyperparameters, validated (ValueError)."""
-    unknown = sorted(set(params) - set(PlannerSettings.model_fields))
-    forbidden = sorted(set(params) & PARAMS_FORBIDDEN)
+    """``base`` with per-request overrides of planning hyperparameters, validated (ValueError).
+
+    ``traj_<field>`` keys override Traj-VLMPC's :class:`TrajConfig` (``traj_n_trajectories``).
+    """
+    traj = {k.removeprefix("traj_"): v for k, v in params.items() if k.startswith("traj_")}
+    flat = {k: v for k, v in params.items() if not k.startswith("traj_")}
+    unknown = sorted(set(flat) - set(PlannerSettings.model_fields))
+    unknown += sorted(f"traj_{k}" for k in set(traj) - set(TrajConfig.model_fields))
+    forbidden = sorted(set(flat) & PARAMS_FORBIDDEN)
     if unknown or forbidden:
         raise ValueError(f"params not accepted: {', '.join(unknown + forbidden)}")
-    return PlannerSettings.model_validate({**base.model_dump(), **params})
+    traj_params = {**base.traj_params, **traj}
+    if traj_params:
+        TrajConfig(**traj_params)  # pydantic.ValidationError is a ValueError: a 422
+    return PlannerSettings.model_validate({**base.model_dump(), **flat, "traj_params": traj_params})
 
 
 def step_seed(seed: int, step: int) -> int:

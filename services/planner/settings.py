@@ -7,7 +7,7 @@ where one is given and a CPU-sized value otherwise (N = 64, T = 5 instead of the
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 from pydantic import Field
 from pydantic_settings import SettingsConfigDict
@@ -75,4 +75,8 @@ class PlannerSettings(ServiceSettings):
     interference_weight: float = Field(default=1.0, ge=0, description="Eq. 12 second term")
     interference_radius_px: float = Field(
         default=12.0, gt=0, description="Eq. 12: distance to interference counted up to this"
+    )
+    traj_params: dict[str, Any] = Field(
+        default_factory=dict,
+        description="Traj-VLMPC overrides of TrajConfig fields; per request as params traj_<field>",
     )

@@ -128,6 +128,8 @@ async def test_plan_is_stateless_and_validates(local_stack: LocalStack) -> None:
         (req.model_copy(update={"method": "nope"}), "unknown method"),
         (req.model_copy(update={"params": {"num_samples": 0}}), "num_samples"),
         (req.model_copy(update={"params": {"port": 1}}), "not accepted"),
+        (req.model_copy(update={"params": {"traj_nope": 1}}), "not accepted: traj_nope"),
+        (req.model_copy(update={"params": {"traj_n_trajectories": 0}}), "n_trajectories"),
     ):
         with pytest.raises(PlannerError) as e:
             await pc.plan(bad)

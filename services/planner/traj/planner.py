@@ -105,7 +105,7 @@ class TrajVLMPC:
 
     def __init__(self, settings: PlannerSettings, config: TrajConfig | None = None) -> None:
         self.settings = settings
-        self.cfg = config or TrajConfig()
+        self.cfg = config or TrajConfig(**settings.traj_params)
 
     async def _subtasks(
         self, ctx: EpisodeContext, timings: dict[str, float], answers: dict[str, Any]
