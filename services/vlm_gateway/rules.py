@@ -35,7 +35,7 @@ from services.common.schemas import Box
 from services.vlm_gateway.scene import GRIPPER, OFF_TABLE
 
 RULES_ID = "local-rules"
-RULES_VERSION = 3
+RULES_VERSION = 4
 """Bumped when a rule changes (the prompt id/version of answers the rules give)."""
 
 
@@ -60,6 +60,12 @@ class RuleParams:
     table_z_m: float = 0.0
     """Height of the table top in the world frame the camera pose is given in."""
     grasp_height_m: float = 0.03
+    table_y_m: tuple[float, float] = (-0.35, 0.35)
+    """The table's side edges (world y): a push off the table goes over the nearer one."""
+    corridor_m: float = 0.08
+    push_off_approach_m: float = 0.08
+    """A push off the table starts this far behind the object's centre (clear of a wide one)."""
+    """An object to avoid this close (world x) to a push off the table's path blocks that side."""
     flat_m: float = 0.01
     """A target whose centre is this close to the table top is flat (a towel)."""
     flat_grasp_m: float = 0.04
@@ -226,11 +232,34 @@ def _image_delta_to_world(
     return np.array([dxy[0], dxy[1], 0.0]), 1.0 / max(1e-6, float(np.abs(J).max()))
 
 
-def _push_line(task: SubTask, nxt: SubTask | None, s: SceneState) -> np.ndarray | None:
+def _off_table_line(push: SubTask, s: SceneState, p: RuleParams) -> np.ndarray | None:
+    """Toward the nearer side edge of the table (the near edge is under the robot, the far one
+    out of reach), unless an object to avoid stands in that corridor."""
+    obj = s.centres.get(push.target)
+    if obj is None:
+        return None
+    sides = sorted((1.0, -1.0), key=lambda side: abs(p.table_y_m[side > 0] - obj[1]))
+    for side in sides:
+        blocked = any(
+            (q := s.centres.get(a)) is not None
+            and abs(q[0] - obj[0]) < p.corridor_m
+            and (q[1] - obj[1]) * side > 0
+            for a in push.avoid
+        )
+        if not blocked:
+            return np.array([0.0, side, 0.0])
+    return np.array([0.0, sides[0], 0.0])
+
+
+def _push_line(
+    task: SubTask, nxt: SubTask | None, s: SceneState, p: RuleParams
+) -> np.ndarray | None:
     """Unit ground-plane direction object → destination of the push this sub-task serves."""
     push = task if task.verb == "push" else nxt if task.verb == "reach" else None
     if push is None or push.verb != "push" or not push.destination:
         return None
+    if push.destination == OFF_TABLE:
+        return _off_table_line(push, s, p)
     obj, dest = s.centres.get(push.target), s.centres.get(push.destination)
     if obj is None or dest is None:
         return None
@@ -246,11 +275,28 @@ def _offset_3d(
     ee = s.centres.get(GRIPPER)
     if ee is None:
         return None
-    line = _push_line(task, nxt, s)
+    line = _push_line(task, nxt, s, p)
     if task.verb == "push" and line is not None:
-        # push along object → destination, low (descend only when too high to touch it)
         obj = s.centres[task.target]
-        dz = obj[2] - ee[2] if ee[2] - obj[2] > p.push_height_m else 0.0
+        rel = (ee - obj)[:2]
+        along = float(rel @ line[:2])
+        lateral = float(np.linalg.norm(rel - along * line[:2]))
+        back = p.push_off_approach_m
+        low = float(ee[2] - obj[2]) < p.push_height_m
+        # hidden behind the fingers that push it: keep pushing
+        placed = task.target in s.hidden or (
+            low and lateral < p.grasp_m and -(back + p.grasp_m) < along < 0.0
+        )
+        if task.destination == OFF_TABLE and not placed:
+            # no reach sub-task before a push off the table: get behind the object first
+            behind: np.ndarray = obj - line * back - ee
+            if float(np.hypot(behind[0], behind[1])) > p.grasp_m:
+                behind[2] += p.hover_m
+            return behind
+        # push along object → destination, low: descend only when too high to touch it (to
+        # the object's centre height for a push off the table: a flat block is 2 cm tall)
+        off = task.destination == OFF_TABLE
+        dz = obj[2] - ee[2] if off or ee[2] - obj[2] > p.push_height_m else 0.0
         return np.array([line[0] * p.push_step_m, line[1] * p.push_step_m, dz])
     if task.verb == "reach" and line is not None:
         # come to the far side of the object from the destination, then push

@@ -309,3 +309,28 @@ def test_a_flat_target_is_grasped_with_the_fingertips_seen_above_it() -> None:
     assert rules.direction(pick, "towel", s, p, None).g == 1
     s = _state(gripper=(0.6, -0.1, 0.038), cube=(0.6, -0.1, 0.003 + p.flat_m))
     assert rules.direction(SubTask(verb="pick", target="cube"), "cube", s, p, None).g == 0
+
+
+def test_a_push_off_the_table_gets_behind_the_object_then_pushes_to_the_nearer_edge() -> None:
+    p = rules.RuleParams()
+    push = SubTask(verb="push", target="flat_block", destination="off_table")
+    # block near the +y edge, gripper high on the robot's side: go above the start point first
+    s = _state(gripper=(0.5, 0.0, 0.25), flat_block=(0.5, 0.2, 0.01))
+    d = rules.direction(push, "flat_block", s, p, None)
+    assert (d.dx, d.dy, d.dz) == (0, 1, -1) and "offset" in d.reasoning
+    s = _state(gripper=(0.5, 0.12, 0.02), flat_block=(0.5, 0.2, 0.01))  # low, 8 cm behind
+    d = rules.direction(push, "flat_block", s, p, None)
+    assert (d.dx, d.dy) == (0, 1)
+    # the same block near the -y edge is pushed the other way
+    s = _state(gripper=(0.5, -0.12, 0.02), flat_block=(0.5, -0.2, 0.01))
+    assert rules.direction(push, "flat_block", s, p, None).dy == -1
+    # an object to avoid in the +y corridor sends the push over the other edge
+    avoid = push.model_copy(update={"avoid": ["upright_block"]})
+    s = _state(
+        gripper=(0.5, 0.0, 0.25), flat_block=(0.5, 0.1, 0.01), upright_block=(0.52, 0.3, 0.04)
+    )
+    assert rules.direction(avoid, "flat_block", s, p, None).dy == 1  # go round to the +y side
+    s = _state(
+        gripper=(0.5, 0.18, 0.02), flat_block=(0.5, 0.1, 0.01), upright_block=(0.52, 0.3, 0.04)
+    )
+    assert rules.direction(avoid, "flat_block", s, p, None).dy == -1  # and push toward -y
