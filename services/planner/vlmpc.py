@@ -108,6 +108,20 @@ def remember_sub_goal(loc: LocalizeResult, state: dict[str, Any]) -> tuple[Local
     return loc, False
 
 
+SETTLING_VERBS = ("place", "push")
+
+
+def remember_progress(loc: LocalizeResult, state: dict[str, Any]) -> None:
+    """Once φC moves past a place or push, that sub-task stays achieved (sent back as
+    ``achieved``): an object it put down may later hide behind the gripper, and without this
+    a stateless φC would send the robot back to pick it up again."""
+    last = state.get("last_subtask")
+    if last is not None and loc.subtask_index > last["index"] and last["verb"] in SETTLING_VERBS:
+        state["settled_upto"] = max(int(state.get("settled_upto", -1)), int(last["index"]))
+    if loc.subtask is not None:
+        state["last_subtask"] = {"index": loc.subtask_index, "verb": loc.subtask.verb}
+
+
 def _r(x: torch.Tensor | np.ndarray, nd: int = 5) -> Any:
     return np.round(np.asarray(x, dtype=np.float64), nd).tolist()
 
@@ -137,6 +151,7 @@ class VLMPC:
     async def _ask_vlm(self, ctx: EpisodeContext, timings: dict[str, float]) -> dict[str, Any]:
         """φs, φC and φD on O_t, concurrently; only those this variant uses."""
         obs, task, gw = ctx.observation, ctx.task, ctx.clients.gateway
+        settled = ctx.state.get("settled_upto")
         common: dict[str, Any] = {
             "image": obs.rgb,
             "instruction": task.instruction,
@@ -145,7 +160,14 @@ class VLMPC:
             "depth": obs.depth,
             "intrinsics": obs.intrinsics,
             "world_T_cam": obs.world_T_cam,
-            "achieved": [{"grasped": holding(obs.gripper_closed, obs.gripper_width_m)}],
+            "achieved": [
+                {
+                    "grasped": holding(obs.gripper_closed, obs.gripper_width_m),
+                    "gripper_closed": obs.gripper_closed,
+                    "ee_z_m": round(float(obs.ee_pose.position_m[2]), 4),
+                },
+                *([str(settled)] if settled is not None else []),
+            ],
         }
         jobs: dict[str, Any] = {}
         if self.variant.mean == "vlm":
@@ -260,6 +282,7 @@ class VLMPC:
         c_vlm, tracked, overlays, remembered = None, None, [], False
         loc: LocalizeResult | None = answers["localize"].result if "localize" in answers else None
         if loc is not None:
+            remember_progress(loc, ctx.state)
             loc, remembered = remember_sub_goal(loc, ctx.state)
             overlays = [b for b in [loc.end_effector, loc.sub_goal, *loc.interference] if b]
             if loc.end_effector is not None and loc.sub_goal is not None:

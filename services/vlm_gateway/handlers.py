@@ -127,6 +127,7 @@ async def _scene_state(
             c = centre_3d(best, p.depth, p.camera, tool=cls == GRIPPER)
             if c is not None:
                 state.centres[cls] = c
+    rules.apply_proprioception(state)
     return state, loc
 
 

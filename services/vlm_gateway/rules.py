@@ -35,7 +35,7 @@ from services.common.schemas import Box
 from services.vlm_gateway.scene import GRIPPER, OFF_TABLE
 
 RULES_ID = "local-rules"
-RULES_VERSION = 4
+RULES_VERSION = 5
 """Bumped when a rule changes (the prompt id/version of answers the rules give)."""
 
 
@@ -123,9 +123,9 @@ def sub_goal_of(task: SubTask) -> str:
     return task.target
 
 
-def _near(a: str, b: str, s: SceneState, p: RuleParams) -> bool:
+def _near(a: str, b: str, s: SceneState, p: RuleParams, radius_m: float | None = None) -> bool:
     if a in s.centres and b in s.centres:
-        return float(np.linalg.norm(s.centres[a] - s.centres[b])) < p.near_m
+        return float(np.linalg.norm(s.centres[a] - s.centres[b])) < (radius_m or p.near_m)
     ba, bb = s.boxes.get(a), s.boxes.get(b)
     if ba is None or bb is None:
         return False
@@ -161,8 +161,25 @@ def subtask_done(task: SubTask, s: SceneState, p: RuleParams) -> bool:
             return low and float(np.hypot(*(ee - obj)[:2])) < p.near_m + p.approach_m
         return _near(task.target, GRIPPER, s, p)
     if task.verb in ("place", "push") and task.destination and task.destination != OFF_TABLE:
-        return _inside(task.target, task.destination, s) and not _near(task.target, GRIPPER, s, p)
+        # while the gripper holds something, an object it carries over Y is not yet placed:
+        # the carried object's centre can sit further from the fingertips than near_m
+        radius = 2 * p.near_m if _hint(s, "grasped") else p.near_m
+        return _inside(task.target, task.destination, s) and not _near(
+            task.target, GRIPPER, s, p, radius
+        )
     return False  # press / push off / wipe: the last word belongs to the task's success check
+
+
+def apply_proprioception(s: SceneState) -> None:
+    """The caller's fingertip height (hint ``ee_z_m``, world frame) replaces the one seen.
+
+    Seen from the front, the lowest visible gripper points are not the fingertips once the
+    fingers reach into or behind an object: the seen height was measured up to 7 cm too high
+    with the fingertips on the table, and a pick then keeps descending into it.
+    """
+    z = s.hints.get("ee_z_m")
+    if isinstance(z, int | float) and not isinstance(z, bool) and GRIPPER in s.centres:
+        s.centres[GRIPPER][2] = float(z)
 
 
 def fill_occluded(subtasks: list[SubTask], s: SceneState) -> list[str]:
@@ -310,6 +327,9 @@ def _offset_3d(
     if goal is None:
         return None
     if task.verb == "pick" and goal_name in s.hidden:
+        if _hint(s, "gripper_closed") and not _hint(s, "grasped"):
+            # closed on nothing: it was not under the fingers; lift to see it again
+            return np.array([0.0, 0.0, p.hover_m])
         # under the gripper: straight down to grasp height (then close, see `direction`)
         return np.array([0.0, 0.0, min(0.0, p.table_z_m + p.grasp_height_m - float(ee[2]))])
     delta = np.asarray(goal - ee, dtype=np.float64)
@@ -351,8 +371,10 @@ def direction(
             # closer than the height of the fingers' pads
             goal_z = float(s.centres[goal_name][2]) if goal_name in s.centres else np.inf
             tol = p.flat_grasp_m if goal_z < p.table_z_m + p.flat_m else p.deadband_m
-            low = delta[2] > -tol if goal_name not in s.hidden else delta[2] > -1e-3
+            low = -p.deadband_m < delta[2] <= 0.0 if goal_name in s.hidden else delta[2] > -tol
             close = (horiz < p.grasp_m and low) or _hint(s, "grasped") is True
+            if _hint(s, "gripper_closed") and _hint(s, "grasped") is False:
+                close = False  # closed on nothing: open, then grasp again
         if task.verb == "place":
             close = not (horiz < p.grasp_m)  # open once over the destination
         signs = _signs(delta, p.deadband_m)

@@ -2,11 +2,18 @@
 
 from __future__ import annotations
 
-from services.common.gateway_api import LocalizeResult
+from services.common.gateway_api import LocalizeResult, SubTask
 from services.common.schemas import Box
 from services.planner.base import PLANNERS, make_planner
 from services.planner.settings import PlannerSettings
-from services.planner.vlmpc import VARIANTS, VLMPC, holding, label_colour, remember_sub_goal
+from services.planner.vlmpc import (
+    VARIANTS,
+    VLMPC,
+    holding,
+    label_colour,
+    remember_progress,
+    remember_sub_goal,
+)
 
 
 def test_every_ablation_is_a_registered_planner_with_its_variant() -> None:
@@ -45,3 +52,26 @@ def test_an_occluded_sub_goal_keeps_its_last_box_for_the_same_name_only() -> Non
     assert remembered and loc.sub_goal == cube
     loc, remembered = remember_sub_goal(_loc(None, name="bowl"), state)
     assert not remembered and loc.sub_goal is None
+
+
+def test_a_place_phi_c_moved_past_stays_achieved() -> None:
+    plan = [
+        SubTask(verb="pick", target="peach"),
+        SubTask(verb="place", target="peach", destination="plate"),
+        SubTask(verb="pick", target="towel"),
+    ]
+
+    def at(i: int) -> LocalizeResult:
+        return LocalizeResult(
+            end_effector=None, sub_goal=None, sub_goal_name=plan[i].target,
+            subtask_index=i, subtask=plan[i], num_subtasks=3,
+        )  # fmt: skip
+
+    state: dict[str, object] = {}
+    remember_progress(at(0), state)
+    remember_progress(at(1), state)  # pick → place: a pick proves nothing once let go
+    assert "settled_upto" not in state
+    remember_progress(at(2), state)  # past the place: the peach is on the plate
+    assert state["settled_upto"] == 1
+    remember_progress(at(0), state)  # φC regresses (the peach hidden by the gripper) …
+    assert state["settled_upto"] == 1  # … the place stays achieved

@@ -334,3 +334,26 @@ def test_a_push_off_the_table_gets_behind_the_object_then_pushes_to_the_nearer_e
         gripper=(0.5, 0.18, 0.02), flat_block=(0.5, 0.1, 0.01), upright_block=(0.52, 0.3, 0.04)
     )
     assert rules.direction(avoid, "flat_block", s, p, None).dy == -1  # and push toward -y
+
+
+def test_the_callers_fingertip_height_replaces_the_seen_one() -> None:
+    s = _state(gripper=(0.6, -0.1, 0.077), cube=(0.6, -0.1, 0.02))
+    s.hints["ee_z_m"] = 0.008  # on the table, fingers hidden behind the cube
+    rules.apply_proprioception(s)
+    assert s.centres["gripper"][2] == 0.008
+    assert rules.direction(
+        SubTask(verb="pick", target="cube"), "cube", s, rules.RuleParams(), None
+    ).g
+
+
+def test_a_gripper_closed_on_nothing_opens_to_grasp_again() -> None:
+    p = rules.RuleParams()
+    pick = SubTask(verb="pick", target="cube")
+    s = _state(gripper=(0.6, -0.1, 0.025), cube=(0.6, -0.1, 0.02))
+    s.hints.update(gripper_closed=True, grasped=False)
+    assert rules.direction(pick, "cube", s, p, None).g == 0
+    s = _state(gripper=(0.6, -0.1, 0.025))  # the target hidden: lift to see it again
+    s.hints.update(gripper_closed=True, grasped=False)
+    rules.fill_occluded([pick], s)
+    d = rules.direction(pick, "cube", s, p, None)
+    assert (d.dz, d.g) == (1, 0)
