@@ -21,23 +21,29 @@ from services.eval.report import (
 MULTI_SUBGOAL = ("put_in_bowl", "wipe_spill", "long_horizon")
 """Tasks whose goal image alone misleads a pixel cost (paper §3.3: 'from position A to B')."""
 
-# The paper's real-robot numbers for our nearest analogues (Tables 4 and 5; language input).
+# The paper's real-robot numbers for our nearest analogues, with the task input each was
+# measured with: Table 4 (ablations, goal image: its VLMPC row is Table 2's goal column) and
+# Tables 2 and 5 (language instruction: VLMPC and Traj-VLMPC).
 PAPER = {
     ("put_in_bowl", "put banana"): {
-        "vlmpc": (60.00, 203.9),
-        "vlmpc-rs": (40.0, 389.5),
-        "vlmpc-pd": (0.0, None),
-        "vlmpc-vs": (46.67, 297.3),
-        "traj-vlmpc": (80.00, 105.9),
+        ("vlmpc", "goal"): (60.00, 203.9),
+        ("vlmpc-rs", "goal"): (40.0, 389.5),
+        ("vlmpc-pd", "goal"): (0.0, None),
+        ("vlmpc-vs", "goal"): (46.67, 297.3),
+        ("vlmpc", "language"): (46.67, 230.7),
+        ("traj-vlmpc", "language"): (80.00, 105.9),
     },
     ("wipe_spill", "wipe water"): {
-        "vlmpc": (36.67, 289.3),
-        "vlmpc-rs": (13.33, 573.9),
-        "vlmpc-pd": (0.0, None),
-        "vlmpc-vs": (10.00, 543.9),
-        "traj-vlmpc": (66.67, 126.6),
+        ("vlmpc", "goal"): (36.67, 289.3),
+        ("vlmpc-rs", "goal"): (13.33, 573.9),
+        ("vlmpc-pd", "goal"): (0.0, None),
+        ("vlmpc-vs", "goal"): (10.00, 543.9),
+        ("vlmpc", "language"): (23.33, 331.9),
+        ("traj-vlmpc", "language"): (66.67, 126.6),
     },
 }
+ABLATION_INPUT = "goal"
+"""The paper's ablations (Table 4) use goal images; Traj-VLMPC vs VLMPC (Table 5) language."""
 
 
 def _cmp(a: Cell | None, b: Cell | None) -> tuple[float, float] | None:
@@ -46,52 +52,62 @@ def _cmp(a: Cell | None, b: Cell | None) -> tuple[float, float] | None:
 
 def ablation_findings(results: Sequence[Mapping[str, Any]]) -> list[str]:
     """The paper's ablation claims, checked on this run: each line says holds / does not hold."""
-    cells = aggregate(results, ("method", "task"))
+    # like with like: each claim compares two methods on the same task input
+    cells = aggregate(results, ("method", "task", "task_input"))
     tasks = sorted({r["task"] for r in results})
     lines: list[str] = []
+
+    def cell(method: str, task: str, task_input: str) -> Cell | None:
+        return cells.get((method, task, task_input))
+
+    g, lang = ABLATION_INPUT, "language"
 
     def verdict(ok: bool) -> str:
         return "holds" if ok else "does not hold"
 
-    rs = [(t, _cmp(cells.get(("vlmpc-rs", t)), cells.get(("vlmpc", t)))) for t in tasks]
+    rs = [(t, _cmp(cell("vlmpc-rs", t, g), cell("vlmpc", t, g))) for t in tasks]
     rs = [(t, d) for t, d in rs if d is not None]
     if rs:
         ok = all(d[0] <= 0 and d[1] >= 0 for _, d in rs)
         detail = ", ".join(f"{t}: Δrate {100 * d[0]:+.0f} pts, Δtime {d[1]:+.1f} s" for t, d in rs)
         lines.append(
-            f"- VLMPC-RS succeeds less and needs more time than VLMPC: {verdict(ok)} ({detail})"
+            f"- VLMPC-RS succeeds less and needs more time than VLMPC ({g} input): "
+            f"{verdict(ok)} ({detail})"
         )
-    pd = [(t, cells.get(("vlmpc-pd", t)), cells.get(("vlmpc", t))) for t in MULTI_SUBGOAL]
+    pd = [(t, cell("vlmpc-pd", t, g), cell("vlmpc", t, g)) for t in MULTI_SUBGOAL]
     pd = [(t, a, b) for t, a, b in pd if a is not None and b is not None]
     if pd:
         ok = all(a.rate < b.rate for _, a, b in pd)
         detail = ", ".join(f"{t}: {100 * a.rate:.0f} % vs {100 * b.rate:.0f} %" for t, a, b in pd)
         lines.append(
-            f"- VLMPC-PD fails on multi-sub-goal tasks (below VLMPC): {verdict(ok)} ({detail})"
+            f"- VLMPC-PD fails on multi-sub-goal tasks (below VLMPC, {g} input): "
+            f"{verdict(ok)} ({detail})"
         )
-    tr = [(t, _cmp(cells.get(("traj-vlmpc", t)), cells.get(("vlmpc", t)))) for t in tasks]
+    tr = [(t, _cmp(cell("traj-vlmpc", t, lang), cell("vlmpc", t, lang))) for t in tasks]
     tr = [(t, d) for t, d in tr if d is not None]
     if tr:
         ok = all(d[0] >= 0 and d[1] <= 0 for _, d in tr)
         detail = ", ".join(f"{t}: Δrate {100 * d[0]:+.0f} pts, Δtime {d[1]:+.1f} s" for t, d in tr)
         lines.append(
-            f"- Traj-VLMPC is faster and at least as successful as VLMPC: {verdict(ok)} ({detail})"
+            f"- Traj-VLMPC is faster and at least as successful as VLMPC (language input): "
+            f"{verdict(ok)} ({detail})"
         )
     return lines or ["- (not enough methods in this run to check the ablation claims)"]
 
 
 def paper_table(results: Sequence[Mapping[str, Any]]) -> str:
-    cells = aggregate(results, ("method", "task"))
+    cells = aggregate(results, ("method", "task", "task_input"))
     out = [
-        "| task (paper analogue) | method | ours: success % · time s | paper: success % · time s |",
-        "|---|---|---|---|",
+        "| task (paper analogue) | method | input | ours: success % · time s "
+        "| paper: success % · time s |",
+        "|---|---|---|---|---|",
     ]
     for (task, analogue), rows in PAPER.items():
-        for method, (rate, t) in rows.items():
-            c = cells.get((method, task))
-            ours = "—" if c is None else f"{100 * c.rate:.0f} · {c.mean_time_s:.1f}"
+        for (method, task_input), (rate, t) in rows.items():
+            c = cells.get((method, task, task_input))
+            ours = "—" if c is None else f"{100 * c.rate:.0f} ({c.n}) · {c.mean_time_s:.1f}"
             paper = f"{rate:.0f} · {'—' if t is None else f'{t:.0f}'}"
-            out.append(f"| {task} ({analogue}) | {method} | {ours} | {paper} |")
+            out.append(f"| {task} ({analogue}) | {method} | {task_input} | {ours} | {paper} |")
     return "\n".join(out)
 
 

@@ -34,11 +34,13 @@ def test_wilson_interval_bounds() -> None:
     assert lo < 0.5 < hi
 
 
-def _result(task: str, method: str, seed: int, success: bool, t: float) -> dict[str, object]:
+def _result(
+    task: str, method: str, seed: int, success: bool, t: float, task_input: str = "language"
+) -> dict[str, object]:
     return {
         "task": task,
         "method": method,
-        "task_input": "language",
+        "task_input": task_input,
         "seed": seed,
         "success": success,
         "steps": 10,
@@ -77,12 +79,16 @@ def test_run_dir_resume_and_reports(tmp_path: Path) -> None:
     assert len((run.path / "results.csv").read_text().splitlines()) == 7
 
 
-def test_ablation_findings_say_which_hold() -> None:
+def test_ablation_findings_say_which_hold_comparing_the_same_task_input() -> None:
     rows = [
-        _result("put_in_bowl", "vlmpc", 0, True, 10.0),
-        _result("put_in_bowl", "vlmpc-rs", 0, True, 5.0),  # faster: claim fails
-        _result("put_in_bowl", "vlmpc-pd", 0, False, 5.0),
+        _result("put_in_bowl", "vlmpc", 0, True, 10.0, "goal"),
+        _result("put_in_bowl", "vlmpc-rs", 0, True, 5.0, "goal"),  # faster: claim fails
+        _result("put_in_bowl", "vlmpc-pd", 0, False, 5.0, "goal"),
+        _result("put_in_bowl", "vlmpc", 0, False, 50.0, "language"),
+        _result("put_in_bowl", "traj-vlmpc", 0, True, 2.0, "language"),
     ]
     text = "\n".join(ablation_findings(rows))
-    assert "VLMPC-RS succeeds less and needs more time than VLMPC: does not hold" in text
-    assert "VLMPC-PD fails on multi-sub-goal tasks (below VLMPC): holds" in text
+    assert "needs more time than VLMPC (goal input): does not hold" in text
+    assert "(below VLMPC, goal input): holds (put_in_bowl: 0 % vs 100 %)" in text
+    # against VLMPC on language input (failed), not on goal input (succeeded)
+    assert "as successful as VLMPC (language input): holds (put_in_bowl: Δrate +100" in text
