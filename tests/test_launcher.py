@@ -95,3 +95,30 @@ def test_a_port_already_listened_on_is_refused_before_anything_starts() -> None:
         with pytest.raises(RuntimeError, match=f"sim :{port}"):
             stack.start()
         assert stack.procs == {}
+
+
+def test_sigterm_to_an_eval_run_stops_the_stack_it_launched(tmp_path: Path) -> None:
+    before = _service_pids()
+    cmd = [
+        sys.executable, "-m", "services.eval", "run", "--name", "t", "--runs-dir", str(tmp_path),
+        "--tasks", "long_horizon", "--methods", "vlmpc", "--seeds", "0",
+        "--launch", "--base-port", "19100",
+    ]  # fmt: skip
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+        env={**os.environ, "REDIS_URL": "redis://127.0.0.1:1/0"},
+    )  # fmt: skip
+    deadline = time.monotonic() + 180
+    with httpx.Client(timeout=2.0) as client:
+        while time.monotonic() < deadline:  # until the episode is under way
+            try:
+                if client.get("http://127.0.0.1:19100/episodes").json():
+                    break
+            except (httpx.HTTPError, ValueError):
+                pass
+            time.sleep(0.5)
+    assert len(_service_pids() - before) == 4
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=60) == 130
+    assert proc.stderr is not None and "services stopped" in proc.stderr.read()
+    assert not (_service_pids() - before)

@@ -111,8 +111,15 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(signal.SIGTERM, _raise_interrupt)
 
         ports = {name: port - 8000 + args.base_port for name, port in SERVICES.items()}
-        with Stack(ports=ports, log_dir=run_dir.path / "logs", ready_timeout_s=300) as stack:
-            go(stack.urls()["planner"], stack.urls()["vlm_gateway"])
+        try:
+            with Stack(ports=ports, log_dir=run_dir.path / "logs", ready_timeout_s=300) as stack:
+                go(stack.urls()["planner"], stack.urls()["vlm_gateway"])
+        except RuntimeError as e:  # a port in use, a service that would not start
+            print(f"error: {e}", file=sys.stderr)
+            return 1
+        except KeyboardInterrupt:
+            print("interrupted: services stopped; finished episodes are kept", file=sys.stderr)
+            return 130
     else:
         go(planner_url, urls.gateway_url)
     return 0
