@@ -6,7 +6,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: venv demo test lint stack compose-check clean
+.PHONY: venv demo test lint stack eval compose-check clean
 
 $(STAMP): pyproject.toml
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "need $(PYTHON) on PATH (set PYTHON=...)"; exit 1; }
@@ -33,6 +33,18 @@ lint: $(STAMP)
 ## all four services as local processes until Ctrl-C
 stack: $(STAMP)
 	$(BIN)/python -m services.launcher
+
+## the committed evaluation (results/sim-eval): resumable, finished episodes are skipped; the
+## VLMPC variants take ~1 s per step here, so the whole matrix is several hours of CPU
+EVAL   := $(BIN)/python -m services.eval run --name sim-eval --runs-dir results --launch --base-port 17200
+VLMPCS := vlmpc,vlmpc-rs,vlmpc-pd,vlmpc-vs,vlmpc-oracle
+eval: $(STAMP)
+	$(EVAL) --tasks all --methods traj-vlmpc --inputs language --seeds 0-9 --parallel 1
+	$(EVAL) --tasks push_button,put_in_bowl --methods $(VLMPCS) --inputs goal --seeds 0-9
+	$(EVAL) --tasks push_button,put_in_bowl --methods vlmpc --inputs language --seeds 0-9
+	$(EVAL) --tasks all --methods $(VLMPCS) --inputs goal --seeds 0-9
+	$(EVAL) --tasks all --methods vlmpc --inputs language --seeds 0-9
+	$(BIN)/python -m services.eval report --name sim-eval --runs-dir results --readme README.md
 
 compose-check:
 	docker-compose -f docker-compose.yml config -q
