@@ -161,7 +161,8 @@ async def _rules_localize(
     state, loc = await _scene_state(gw, spec, p, list(scene))
     _region_centres(state, subtasks, p)
     seen = dict(state.boxes)  # the answer reports what was seen; the rules also use the hidden
-    hidden = rules.fill_occluded(subtasks, state)
+    cam_xy = None if p.camera is None else np.asarray(p.camera.world_T_cam)[:2, 3]
+    hidden = rules.fill_occluded(subtasks, state, cam_xy, gw.rules)
     i = rules.current_subtask(subtasks, _start_index(gw, p, subtasks), state, gw.rules)
     goal = rules.sub_goal_of(subtasks[i])
     goal_box = rules.region_box(goal, seen)

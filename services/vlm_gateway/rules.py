@@ -35,7 +35,7 @@ from services.common.schemas import Box
 from services.vlm_gateway.scene import GRIPPER, OFF_TABLE
 
 RULES_ID = "local-rules"
-RULES_VERSION = 5
+RULES_VERSION = 6
 """Bumped when a rule changes (the prompt id/version of answers the rules give)."""
 
 
@@ -52,8 +52,9 @@ class RuleParams:
     """How far behind an object (from its destination) a push starts."""
     push_step_m: float = 0.05
     """Nominal push length: axes carrying under dead band / push_step_m of it are 0."""
-    push_height_m: float = 0.04
-    """Fingertips within this height of a pushed object are low enough to push it."""
+    push_height_m: float = 0.015
+    """Fingertips within this height of a pushed object's centre are low enough to push it
+    (with the caller's ``ee_z_m``; the fingertips seen from the front read 2-3 cm high)."""
     deadband_px: float = 2.0
     press_depth_m: float = 0.02
     """A press aims this far below the pressed part's centre, so it keeps pushing until it gives."""
@@ -66,6 +67,8 @@ class RuleParams:
     push_off_approach_m: float = 0.08
     """A push off the table starts this far behind the object's centre (clear of a wide one)."""
     """An object to avoid this close (world x) to a push off the table's path blocks that side."""
+    hidden_surface_m: float = 0.05
+    """A hidden surface being wiped is taken to lie this far past the gripper (line of sight)."""
     flat_m: float = 0.01
     """A target whose centre is this close to the table top is flat (a towel)."""
     flat_grasp_m: float = 0.04
@@ -182,15 +185,29 @@ def apply_proprioception(s: SceneState) -> None:
         s.centres[GRIPPER][2] = float(z)
 
 
-def fill_occluded(subtasks: list[SubTask], s: SceneState) -> list[str]:
+def fill_occluded(
+    subtasks: list[SubTask],
+    s: SceneState,
+    camera_xy: np.ndarray | None = None,
+    p: RuleParams | None = None,
+) -> list[str]:
     """Plan objects the camera cannot see while the gripper is visible are behind it (the
-    camera faces the robot): for the rules they sit at the gripper. Returns their names."""
+    camera faces the robot): for the rules they sit at the gripper. A surface being wiped
+    (the spill under the towel) lies on, past the gripper along the camera's line of sight, so
+    the wipe carries on into it. Returns their names."""
+    p = p or RuleParams()
     hidden = []
-    for name in dict.fromkeys(t.target for t in subtasks):
+    wiped = [t.destination for t in subtasks if t.verb == "wipe" and t.destination]
+    for name in dict.fromkeys([*(t.target for t in subtasks), *wiped]):
         if name not in s.boxes and GRIPPER in s.boxes:
             s.boxes[name] = s.boxes[GRIPPER].model_copy(update={"label": name, "score": 0.3})
             if GRIPPER in s.centres:
                 s.centres[name] = s.centres[GRIPPER].copy()
+                if name in wiped and camera_xy is not None:
+                    view = s.centres[GRIPPER][:2] - camera_xy
+                    norm = float(np.linalg.norm(view))
+                    if norm > 1e-6:
+                        s.centres[name][:2] += view / norm * p.hidden_surface_m
             hidden.append(name)
     s.hidden.update(hidden)
     return hidden
@@ -299,7 +316,10 @@ def _offset_3d(
         along = float(rel @ line[:2])
         lateral = float(np.linalg.norm(rel - along * line[:2]))
         back = p.push_off_approach_m
-        low = float(ee[2] - obj[2]) < p.push_height_m
+        off = task.destination == OFF_TABLE
+        # off the table: fingertips a dead band below the centre (a 2 cm block leaves no room)
+        push_z = obj[2] - p.deadband_m
+        low = float(ee[2]) < float(obj[2]) if off else float(ee[2] - obj[2]) < p.push_height_m
         # hidden behind the fingers that push it: keep pushing
         placed = task.target in s.hidden or (
             low and lateral < p.grasp_m and -(back + p.grasp_m) < along < 0.0
@@ -307,14 +327,14 @@ def _offset_3d(
         if task.destination == OFF_TABLE and not placed:
             # no reach sub-task before a push off the table: get behind the object first
             behind: np.ndarray = obj - line * back - ee
+            behind[2] = push_z - ee[2]
             if float(np.hypot(behind[0], behind[1])) > p.grasp_m:
                 behind[2] += p.hover_m
             return behind
-        # push along object → destination, low: descend only when too high to touch it (to
-        # the object's centre height for a push off the table: a flat block is 2 cm tall)
-        off = task.destination == OFF_TABLE
-        dz = obj[2] - ee[2] if off or ee[2] - obj[2] > p.push_height_m else 0.0
-        return np.array([line[0] * p.push_step_m, line[1] * p.push_step_m, dz])
+        # push along object → destination, low: descend only when too high to touch it
+        if not off:
+            push_z = obj[2] if ee[2] - obj[2] > p.push_height_m else ee[2]
+        return np.array([line[0] * p.push_step_m, line[1] * p.push_step_m, push_z - ee[2]])
     if task.verb == "reach" and line is not None:
         # come to the far side of the object from the destination, then push
         obj = s.centres[task.target]
@@ -352,9 +372,12 @@ def direction(
     default_depth_m: float = 1.0,
 ) -> DirectionResult:
     """φs (Eq. 1) as a rule: signs of the offset from the end effector to where it goes next."""
+    # presses and pushes off the table use closed fingers: open ones straddle a button cap
+    # and land on the edge of a wide flat block
     close = (
         task.verb in ("place", "wipe")
         or is_press(task)
+        or (task.verb == "push" and task.destination == OFF_TABLE)
         or (task.verb == "pick" and _near(goal_name, GRIPPER, s, p))
     )
     ee_box, goal_box = s.boxes.get(GRIPPER), region_box(goal_name, s.boxes)

@@ -318,11 +318,14 @@ def test_a_push_off_the_table_gets_behind_the_object_then_pushes_to_the_nearer_e
     s = _state(gripper=(0.5, 0.0, 0.25), flat_block=(0.5, 0.2, 0.01))
     d = rules.direction(push, "flat_block", s, p, None)
     assert (d.dx, d.dy, d.dz) == (0, 1, -1) and "offset" in d.reasoning
-    s = _state(gripper=(0.5, 0.12, 0.02), flat_block=(0.5, 0.2, 0.01))  # low, 8 cm behind
+    s = _state(gripper=(0.5, 0.12, 0.02), flat_block=(0.5, 0.2, 0.01))  # 8 cm behind it
     d = rules.direction(push, "flat_block", s, p, None)
-    assert (d.dx, d.dy) == (0, 1)
+    assert (d.dx, d.dy, d.dz, d.g) == (0, 0, -1, 1)  # down below its centre, fingers closed
+    s = _state(gripper=(0.5, 0.12, 0.005), flat_block=(0.5, 0.2, 0.01))
+    d = rules.direction(push, "flat_block", s, p, None)
+    assert (d.dx, d.dy, d.g) == (0, 1, 1)  # low enough: push
     # the same block near the -y edge is pushed the other way
-    s = _state(gripper=(0.5, -0.12, 0.02), flat_block=(0.5, -0.2, 0.01))
+    s = _state(gripper=(0.5, -0.12, 0.005), flat_block=(0.5, -0.2, 0.01))
     assert rules.direction(push, "flat_block", s, p, None).dy == -1
     # an object to avoid in the +y corridor sends the push over the other edge
     avoid = push.model_copy(update={"avoid": ["upright_block"]})
@@ -331,7 +334,7 @@ def test_a_push_off_the_table_gets_behind_the_object_then_pushes_to_the_nearer_e
     )
     assert rules.direction(avoid, "flat_block", s, p, None).dy == 1  # go round to the +y side
     s = _state(
-        gripper=(0.5, 0.18, 0.02), flat_block=(0.5, 0.1, 0.01), upright_block=(0.52, 0.3, 0.04)
+        gripper=(0.5, 0.18, 0.005), flat_block=(0.5, 0.1, 0.01), upright_block=(0.52, 0.3, 0.04)
     )
     assert rules.direction(avoid, "flat_block", s, p, None).dy == -1  # and push toward -y
 
@@ -357,3 +360,18 @@ def test_a_gripper_closed_on_nothing_opens_to_grasp_again() -> None:
     rules.fill_occluded([pick], s)
     d = rules.direction(pick, "cube", s, p, None)
     assert (d.dz, d.g) == (1, 0)
+
+
+def test_a_spill_hidden_under_the_towel_is_wiped_on_along_the_line_of_sight() -> None:
+    p = rules.RuleParams()
+    plan = [
+        SubTask(verb="pick", target="towel"),
+        SubTask(verb="wipe", target="towel", destination="spill"),
+    ]
+    s = _state(gripper=(0.55, 0.0, 0.01), towel=(0.55, 0.0, 0.01))
+    s.hints["grasped"] = True
+    camera_xy = np.array([1.2, 0.0])  # in front of the robot, looking back at it (-x)
+    assert "spill" in rules.fill_occluded(plan, s, camera_xy, p)
+    assert np.allclose(s.centres["spill"][:2], [0.55 - p.hidden_surface_m, 0.0])
+    d = rules.direction(plan[1], "spill", s, p, None)
+    assert (d.dx, d.dy, d.g) == (-1, 0, 1)
