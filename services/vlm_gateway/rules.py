@@ -340,7 +340,10 @@ def _offset_3d(
         obj = s.centres[task.target]
         target = obj - line * p.approach_m
         delta: np.ndarray = target - ee
-        if float(np.hypot(delta[0], delta[1])) > p.grasp_m:
+        # hysteresis from the height it is at: once down, a start point that shifts as the
+        # gripper hides part of the object does not send it back up
+        tol = 2 * p.grasp_m if ee[2] - obj[2] < p.hover_m - p.deadband_m / 3 else p.grasp_m
+        if float(np.hypot(delta[0], delta[1])) > tol:
             delta[2] += p.hover_m  # travel above, descend behind the object
         return delta
     goal = s.centres.get(goal_name)
