@@ -76,9 +76,14 @@ def ablation_findings(results: Sequence[Mapping[str, Any]]) -> list[str]:
         )
     pd = [(t, cell("vlmpc-pd", t, g), cell("vlmpc", t, g)) for t in MULTI_SUBGOAL]
     pd = [(t, a, b) for t, a, b in pd if a is not None and b is not None]
+    # where VLMPC itself never succeeds the comparison says nothing about the pixel cost
+    moot = [t for t, _, b in pd if b.rate == 0]
+    pd = [(t, a, b) for t, a, b in pd if b.rate > 0]
     if pd:
         ok = all(a.rate < b.rate for _, a, b in pd)
         detail = ", ".join(f"{t}: {100 * a.rate:.0f} % vs {100 * b.rate:.0f} %" for t, a, b in pd)
+        if moot:
+            detail += f"; not counted, VLMPC at 0 %: {', '.join(moot)}"
         lines.append(
             f"- VLMPC-PD fails on multi-sub-goal tasks (below VLMPC, {g} input): "
             f"{verdict(ok)} ({detail})"

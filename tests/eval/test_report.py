@@ -90,5 +90,11 @@ def test_ablation_findings_say_which_hold_comparing_the_same_task_input() -> Non
     text = "\n".join(ablation_findings(rows))
     assert "needs more time than VLMPC (goal input): does not hold" in text
     assert "(below VLMPC, goal input): holds (put_in_bowl: 0 % vs 100 %)" in text
+    both_fail = [
+        _result("long_horizon", "vlmpc", 0, False, 50.0, "goal"),
+        _result("long_horizon", "vlmpc-pd", 0, False, 50.0, "goal"),
+    ]
+    text2 = "\n".join(ablation_findings(rows + both_fail))
+    assert "holds (put_in_bowl: 0 % vs 100 %; not counted, VLMPC at 0 %: long_horizon)" in text2
     # against VLMPC on language input (failed), not on goal input (succeeded)
     assert "as successful as VLMPC (language input): holds (put_in_bowl: Δrate +100" in text
