@@ -246,6 +246,11 @@ def is_press(task: SubTask) -> bool:
     return task.verb == "push" and not task.destination
 
 
+def is_push_off(task: SubTask) -> bool:
+    """A push over the table's edge ("push the flat block off the table")."""
+    return task.verb == "push" and task.destination == OFF_TABLE
+
+
 def _signs(delta: np.ndarray, deadband: float) -> list[int]:
     return [int(np.sign(d)) if abs(d) > deadband else 0 for d in delta]
 
@@ -316,7 +321,7 @@ def _offset_3d(
         along = float(rel @ line[:2])
         lateral = float(np.linalg.norm(rel - along * line[:2]))
         back = p.push_off_approach_m
-        off = task.destination == OFF_TABLE
+        off = is_push_off(task)
         # off the table: fingertips a dead band below the centre (a 2 cm block leaves no room)
         push_z = obj[2] - p.deadband_m
         low = float(ee[2]) < float(obj[2]) if off else float(ee[2] - obj[2]) < p.push_height_m
@@ -324,7 +329,7 @@ def _offset_3d(
         placed = task.target in s.hidden or (
             low and lateral < p.grasp_m and -(back + p.grasp_m) < along < 0.0
         )
-        if task.destination == OFF_TABLE and not placed:
+        if off and not placed:
             # no reach sub-task before a push off the table: get behind the object first
             behind: np.ndarray = obj - line * back - ee
             behind[2] = push_z - ee[2]
@@ -380,7 +385,7 @@ def direction(
     close = (
         task.verb in ("place", "wipe")
         or is_press(task)
-        or (task.verb == "push" and task.destination == OFF_TABLE)
+        or is_push_off(task)
         or (task.verb == "pick" and _near(goal_name, GRIPPER, s, p))
     )
     ee_box, goal_box = s.boxes.get(GRIPPER), region_box(goal_name, s.boxes)
