@@ -26,6 +26,7 @@ CSV_FIELDS = (
     "vlm_calls",
     "cache_hits",
     "interference_moved",
+    "prompts",
     "error",
 )
 README_START = "<!-- results:start -->"
@@ -85,7 +86,9 @@ def write_csv(results: Sequence[Mapping[str, Any]], path: Path) -> None:
         for r in sorted(
             results, key=lambda r: (r["task"], r["method"], r["task_input"], r["seed"])
         ):
-            w.writerow({k: r.get(k, "") for k in CSV_FIELDS})
+            row = {k: r.get(k, "") for k in CSV_FIELDS}
+            row["prompts"] = " ".join(r.get("prompts") or [])
+            w.writerow(row)
 
 
 def _order(values: Iterable[str], preferred: Sequence[str]) -> list[str]:

@@ -29,13 +29,17 @@ def _gateway_meta(node: Any) -> Iterator[dict[str, Any]]:
 
 
 def summarise_steps(steps: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    """VLM calls, cache hits and the mean latency per component over an episode's steps."""
+    """VLM calls, cache hits, the prompt versions answering (``local-rules.v7``: which rules
+    an episode ran under) and the mean latency per component over an episode's steps."""
     calls = hits = 0
+    prompts: set[str] = set()
     lat: dict[str, float] = defaultdict(float)
     for s in steps:
         for meta in _gateway_meta(s.get("trace", s)):
             calls += 1
             hits += meta.get("cache") == "hit"
+            if "prompt_id" in meta:
+                prompts.add(f"{meta['prompt_id']}.v{meta.get('prompt_version')}")
         timings = s.get("timings") or {}
         for k in ("observe_ms", "act_ms"):
             lat[k.removesuffix("_ms")] += float(timings.get(k, 0.0))
@@ -45,6 +49,7 @@ def summarise_steps(steps: Sequence[dict[str, Any]]) -> dict[str, Any]:
     return {
         "vlm_calls": calls,
         "cache_hits": hits,
+        "prompts": sorted(prompts),
         "latency_ms": {k: round(v / n, 2) for k, v in lat.items()},
     }
 
@@ -133,7 +138,11 @@ async def run_matrix(
                     bar.set_postfix_str(f"{key.slug} {'ok' if result['success'] else 'fail'}")
                 bar.update(1)
 
-        await asyncio.gather(*(one(k) for k in pending))
+        # a task group: on Ctrl-C / SIGTERM every episode in flight is cancelled and awaited
+        # before the client closes (gather left them to fail on a closed client)
+        async with asyncio.TaskGroup() as tg:
+            for k in pending:
+                tg.create_task(one(k))
     bar.close()
     print(f"finished: {counts['done']} run, {counts['skipped']} kept, {counts['failed']} failed")
     return counts

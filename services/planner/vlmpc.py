@@ -164,7 +164,10 @@ class VLMPC:
                 {
                     "grasped": holding(obs.gripper_closed, obs.gripper_width_m),
                     "gripper_closed": obs.gripper_closed,
-                    "ee_z_m": round(float(obs.ee_pose.position_m[2]), 4),
+                    **{
+                        f"ee_{axis}_m": round(float(v), 4)
+                        for axis, v in zip("xyz", obs.ee_pose.position_m, strict=True)
+                    },
                 },
                 *([str(settled)] if settled is not None else []),
             ],

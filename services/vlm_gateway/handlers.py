@@ -22,7 +22,7 @@ from services.common.schemas import Box
 from services.vlm_gateway import rules
 from services.vlm_gateway.backends.base import Answer, Located, Prepared
 from services.vlm_gateway.backends.openai import LocalizeOut, NamesOut, OpenAIBackend
-from services.vlm_gateway.prepare import centre_3d
+from services.vlm_gateway.prepare import centre_3d, surface_points
 from services.vlm_gateway.prompts import describe_axes
 from services.vlm_gateway.rules import RULES_ID, RULES_VERSION
 from services.vlm_gateway.scene import GRIPPER, parse_instruction
@@ -112,8 +112,9 @@ def _start_index(gw: Gateway, p: Prepared, subtasks: list[SubTask]) -> int:
 
 
 async def _scene_state(
-    gw: Gateway, spec: Spec, p: Prepared, classes: list[str]
+    gw: Gateway, spec: Spec, p: Prepared, classes: list[str], surfaces: frozenset[str] = frozenset()
 ) -> tuple[rules.SceneState, Located]:
+    """Boxes and 3-D centres of ``classes``; the visible points too for ``surfaces``."""
     phrases = {display(gw, c): c for c in dict.fromkeys(classes)}
     loc = await gw.backend(spec.locator).locate(p, list(phrases), 0.25)
     state = rules.SceneState(boxes={}, hints=dict(p.hints))
@@ -124,9 +125,14 @@ async def _scene_state(
         cls = phrases[ph]
         state.boxes[cls] = best.box.model_copy(update={"label": cls})
         if p.depth is not None and p.camera is not None:
-            c = centre_3d(best, p.depth, p.camera, tool=cls == GRIPPER)
+            pts = surface_points(best, p.depth, p.camera)
+            c = None if pts is None else centre_3d(best, p.depth, p.camera, cls == GRIPPER, pts)
             if c is not None:
                 state.centres[cls] = c
+                if cls in surfaces:
+                    state.points[cls] = pts
+                if gw.vocab.classes[cls].shape == "sphere":
+                    state.tops[cls] = float(np.percentile(pts[:, 2], 90))
     rules.apply_proprioception(state)
     return state, loc
 
@@ -158,7 +164,8 @@ async def _rules_localize(
         for n in (t.target, t.destination or "", *t.avoid)
         if n
     }
-    state, loc = await _scene_state(gw, spec, p, list(scene))
+    wiped = frozenset(t.destination for t in subtasks if t.verb == "wipe" and t.destination)
+    state, loc = await _scene_state(gw, spec, p, list(scene), wiped)
     _region_centres(state, subtasks, p)
     seen = dict(state.boxes)  # the answer reports what was seen; the rules also use the hidden
     cam_xy = None if p.camera is None else np.asarray(p.camera.world_T_cam)[:2, 3]

@@ -98,10 +98,9 @@ def key_parts(p: Prepared, backend: str, fingerprint: str) -> list[bytes | str]:
     return parts
 
 
-def centre_3d(
-    det: Detected, depth: np.ndarray, camera: Camera, tool: bool = False
-) -> np.ndarray | None:
-    """World centre of a detection from its mask's points (else the box's inner half)."""
+def surface_points(det: Detected, depth: np.ndarray, camera: Camera) -> np.ndarray | None:
+    """World points (K×3) of a detection's visible surface: its mask's pixels (else the box's
+    inner half) with a valid depth."""
     if det.mask is not None:
         vs, us = np.nonzero(det.mask)
     else:
@@ -118,7 +117,21 @@ def centre_3d(
     ok = np.isfinite(d) & (d > 0)
     if not ok.any():
         return None
-    pts = camera.unproject(np.stack([us[ok], vs[ok]], -1), d[ok])
+    pts: np.ndarray = camera.unproject(np.stack([us[ok], vs[ok]], -1), d[ok])
+    return pts
+
+
+def centre_3d(
+    det: Detected,
+    depth: np.ndarray,
+    camera: Camera,
+    tool: bool = False,
+    pts: np.ndarray | None = None,
+) -> np.ndarray | None:
+    """World centre of a detection from its mask's points (else the box's inner half)."""
+    pts = surface_points(det, depth, camera) if pts is None else pts
+    if pts is None:
+        return None
     # mid-range of robust extremes: the visible surface's density does not bias the centre
     lo, hi = np.percentile(pts, [10, 90], axis=0)
     centre: np.ndarray = (lo + hi) / 2

@@ -19,8 +19,9 @@ Inputs are boxes found in the image (by any locator) and, when depth and camera 
   with a dead band. Picks and presses travel at hover height until within ``grasp_m`` of the
   target, then descend; a press aims ``press_depth_m`` below the part it presses, with the
   fingers closed (open fingers straddle a button cap); a pick closes when the fingertips reach
-  the target, and a place opens over the destination. A pick target hidden behind the gripper
-  is under it: descend with open fingers to grasp height above the table, then close.
+  the target (a sphere: its equator), and a place opens over the destination. A pick target
+  hidden behind the gripper is under it: descend with open fingers to grasp height above the
+  table, then close. A wipe goes to the nearest part of the surface still seen.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ from services.common.schemas import Box
 from services.vlm_gateway.scene import GRIPPER, OFF_TABLE
 
 RULES_ID = "local-rules"
-RULES_VERSION = 6
+RULES_VERSION = 7
 """Bumped when a rule changes (the prompt id/version of answers the rules give)."""
 
 
@@ -73,7 +74,12 @@ class RuleParams:
     """A target whose centre is this close to the table top is flat (a towel)."""
     flat_grasp_m: float = 0.04
     """A flat target is grasped with the fingertips seen this far above its centre."""
-    """Fingertips this low above the table are at the height of an object hidden under them."""
+    round_grasp_below_m: float = 0.01
+    """A round target is aimed this far below its equator: the descent stops (and the fingers
+    close) within 5 mm above it, where a sphere cannot slip out upwards."""
+    patch_m: float = 0.04
+    """A wipe goes to the visible part of the surface within this of its nearest visible point
+    (the middle of what is left can lie under the towel already)."""
 
 
 @dataclass
@@ -84,6 +90,10 @@ class SceneState:
     hints: dict[str, bool | int | float | str] = field(default_factory=dict)
     hidden: set[str] = field(default_factory=set)
     """Objects not seen and assumed behind the gripper (:func:`fill_occluded`)."""
+    points: dict[str, np.ndarray] = field(default_factory=dict)
+    """World points (K×3) of the visible part of surfaces being wiped."""
+    tops: dict[str, float] = field(default_factory=dict)
+    """Height of the highest visible points of round objects (a sphere's top)."""
 
 
 REGION_FRACTIONS: dict[str, tuple[float, float, float, float]] = {
@@ -167,22 +177,34 @@ def subtask_done(task: SubTask, s: SceneState, p: RuleParams) -> bool:
         # while the gripper holds something, an object it carries over Y is not yet placed:
         # the carried object's centre can sit further from the fingertips than near_m
         radius = 2 * p.near_m if _hint(s, "grasped") else p.near_m
-        return _inside(task.target, task.destination, s) and not _near(
-            task.target, GRIPPER, s, p, radius
-        )
+        if not _inside(task.target, task.destination, s):
+            return False
+        if task.verb == "place" and task.target in s.hidden and _hint(s, "gripper_closed") is False:
+            return True  # hidden under fingers opened over Y: let go there (else picked again)
+        return not _near(task.target, GRIPPER, s, p, radius)
     return False  # press / push off / wipe: the last word belongs to the task's success check
 
 
+def _number(s: SceneState, name: str) -> float | None:
+    v = s.hints.get(name)
+    return float(v) if isinstance(v, int | float) and not isinstance(v, bool) else None
+
+
 def apply_proprioception(s: SceneState) -> None:
-    """The caller's fingertip height (hint ``ee_z_m``, world frame) replaces the one seen.
+    """The caller's fingertip height (hint ``ee_z_m``, world frame) replaces the one seen; its
+    whole position (``ee_x_m``, ``ee_y_m``, ``ee_z_m``) stands in for a gripper out of view.
 
     Seen from the front, the lowest visible gripper points are not the fingertips once the
     fingers reach into or behind an object: the seen height was measured up to 7 cm too high
-    with the fingertips on the table, and a pick then keeps descending into it.
+    with the fingertips on the table, and a pick then keeps descending into it. A gripper that
+    has left the camera's view (past the side of the image) would otherwise get no direction
+    at all, and stay there.
     """
-    z = s.hints.get("ee_z_m")
-    if isinstance(z, int | float) and not isinstance(z, bool) and GRIPPER in s.centres:
-        s.centres[GRIPPER][2] = float(z)
+    xyz = [_number(s, f"ee_{a}_m") for a in "xyz"]
+    if GRIPPER in s.centres and xyz[2] is not None:
+        s.centres[GRIPPER][2] = xyz[2]
+    elif GRIPPER not in s.boxes and all(v is not None for v in xyz):
+        s.centres[GRIPPER] = np.array(xyz, dtype=np.float64)
 
 
 def fill_occluded(
@@ -249,6 +271,25 @@ def is_press(task: SubTask) -> bool:
 def is_push_off(task: SubTask) -> bool:
     """A push over the table's edge ("push the flat block off the table")."""
     return task.verb == "push" and task.destination == OFF_TABLE
+
+
+def nearest_patch(points: np.ndarray, at: np.ndarray, radius_m: float) -> np.ndarray:
+    """Centre of the points within ``radius_m`` (ground plane) of the one nearest to ``at``."""
+    d = np.hypot(*(points[:, :2] - at[:2]).T)
+    near = points[np.hypot(*(points[:, :2] - points[int(d.argmin()), :2]).T) < radius_m]
+    lo, hi = np.percentile(near, [10, 90], axis=0)
+    centre: np.ndarray = (lo + hi) / 2
+    return centre
+
+
+def grasp_z(goal_name: str, goal: np.ndarray, s: SceneState, p: RuleParams) -> float:
+    """Height a pick aims the fingertips at: the target's centre; for a round target resting
+    on the table, below its equator (half its top's height; the camera sees only its upper
+    half, whose centre lies ~1.5 cm above the equator of a 5 cm sphere)."""
+    top = s.tops.get(goal_name)
+    if top is None or top > p.table_z_m + p.hover_m:  # not round, or held up in the air
+        return float(goal[2])
+    return (top + p.table_z_m) / 2 - p.round_grasp_below_m
 
 
 def _signs(delta: np.ndarray, deadband: float) -> list[int]:
@@ -354,6 +395,8 @@ def _offset_3d(
     goal = s.centres.get(goal_name)
     if goal is None:
         return None
+    if task.verb == "wipe" and goal_name in s.points:
+        goal = nearest_patch(s.points[goal_name], ee, p.patch_m)
     if task.verb == "pick" and goal_name in s.hidden:
         if _hint(s, "gripper_closed") and not _hint(s, "grasped"):
             # closed on nothing: it was not under the fingers; lift to see it again
@@ -361,6 +404,8 @@ def _offset_3d(
         # under the gripper: straight down to grasp height (then close, see `direction`)
         return np.array([0.0, 0.0, min(0.0, p.table_z_m + p.grasp_height_m - float(ee[2]))])
     delta = np.asarray(goal - ee, dtype=np.float64)
+    if task.verb == "pick":
+        delta[2] = grasp_z(goal_name, goal, s, p) - ee[2]
     pressing = is_press(task)
     if pressing:
         delta[2] -= p.press_depth_m
@@ -389,7 +434,9 @@ def direction(
         or (task.verb == "pick" and _near(goal_name, GRIPPER, s, p))
     )
     ee_box, goal_box = s.boxes.get(GRIPPER), region_box(goal_name, s.boxes)
-    if ee_box is None or goal_box is None:
+    # out of view, placed by proprioception (3-D only)
+    felt = ee_box is None and GRIPPER in s.centres and goal_name in s.centres
+    if (ee_box is None and not felt) or goal_box is None:
         missing = GRIPPER if ee_box is None else goal_name
         return DirectionResult(
             dx=0, dy=0, dz=0, g=int(close), target=goal_name, reasoning=f"{missing} not visible"

@@ -8,6 +8,7 @@ import pytest
 
 from services.eval.matrix import EpisodeKey, RunDir, build_matrix, parse_names, parse_seeds
 from services.eval.report import README_END, README_START, wilson_interval
+from services.eval.runner import summarise_steps
 from services.eval.summary import ablation_findings, write_reports
 
 
@@ -98,3 +99,21 @@ def test_ablation_findings_say_which_hold_comparing_the_same_task_input() -> Non
     assert "holds (put_in_bowl: 0 % vs 100 %; not counted, VLMPC at 0 %: long_horizon)" in text2
     # against VLMPC on language input (failed), not on goal input (succeeded)
     assert "as successful as VLMPC (language input): holds (put_in_bowl: Δrate +100" in text
+
+
+def test_step_summary_counts_calls_hits_and_the_rules_versions() -> None:
+    meta = {"backend": "local", "cache": "hit", "prompt_id": "local-rules", "prompt_version": 7}
+    steps = [
+        {
+            "trace": {"localize": meta, "direction": {**meta, "cache": "miss"}},
+            "timings": {"observe_ms": 10.0, "planner": {"predictor_ms": 700.0}},
+        },
+        {
+            "trace": {"switch": {**meta, "prompt_id": "switch", "prompt_version": 1}},
+            "timings": {"observe_ms": 30.0, "planner": {"predictor_ms": 900.0}},
+        },
+    ]
+    out = summarise_steps(steps)
+    assert (out["vlm_calls"], out["cache_hits"]) == (3, 2)
+    assert out["prompts"] == ["local-rules.v7", "switch.v1"]
+    assert out["latency_ms"]["observe"] == 20.0 and out["latency_ms"]["predictor"] == 800.0

@@ -375,3 +375,63 @@ def test_a_spill_hidden_under_the_towel_is_wiped_on_along_the_line_of_sight() ->
     assert np.allclose(s.centres["spill"][:2], [0.55 - p.hidden_surface_m, 0.0])
     d = rules.direction(plan[1], "spill", s, p, None)
     assert (d.dx, d.dy, d.g) == (-1, 0, 1)
+
+
+def test_a_wipe_goes_to_the_nearest_part_of_what_is_left() -> None:
+    p = rules.RuleParams()
+    wipe = SubTask(verb="wipe", target="towel", destination="spill")
+    # the middle of the spill is wiped: two strips are left, 4.5 cm either side of the towel;
+    # their common centre is where the towel already is
+    ys = np.r_[np.linspace(0.03, 0.06, 10), np.linspace(-0.06, -0.03, 10)]
+    pts = np.array([(0.55 + dx, y, 0.001) for y in ys for dx in np.linspace(-0.04, 0.04, 9)])
+    s = _state(gripper=(0.55, 0.004, 0.012), towel=(0.55, 0.004, 0.01), spill=(0.55, 0.0, 0.001))
+    assert rules.direction(wipe, "spill", s, p, None).dy == 0  # the centre alone: stuck
+    s.points["spill"] = pts
+    d = rules.direction(wipe, "spill", s, p, None)
+    assert (d.dx, d.dy, d.dz, d.g) == (0, 1, 0, 1)  # on to the nearer strip, towel held low
+
+
+def test_an_object_hidden_under_fingers_opened_over_its_destination_was_placed() -> None:
+    p = rules.RuleParams()
+    plan = [
+        SubTask(verb="pick", target="peach"),
+        SubTask(verb="place", target="peach", destination="plate"),
+        SubTask(verb="pick", target="towel"),
+    ]
+    s = _state(gripper=(0.5, 0.1, 0.06), plate=(0.5, 0.1, 0.01), towel=(0.6, -0.2, 0.01))
+    s.boxes["plate"] = s.boxes["gripper"].model_copy(update={"label": "plate"})  # under it
+    rules.fill_occluded(plan, s)
+    s.hints.update(gripper_closed=True, grasped=True)  # still carrying it: not placed
+    assert rules.current_subtask(plan, 0, s, p) == 1
+    s.hints.update(gripper_closed=False, grasped=False)  # let go over the plate
+    assert rules.current_subtask(plan, 0, s, p) == 2  # not "pick the peach" again
+
+
+def test_a_gripper_out_of_view_is_steered_by_its_proprioceptive_position() -> None:
+    p = rules.RuleParams()
+    pick = SubTask(verb="pick", target="towel")
+    s = _state(towel=(0.6, -0.25, 0.017))  # the gripper past the image's edge
+    assert rules.direction(pick, "towel", s, p, None).reasoning == "gripper not visible"
+    s.hints.update(ee_x_m=0.61, ee_y_m=-0.38, ee_z_m=0.09)
+    rules.apply_proprioception(s)
+    d = rules.direction(pick, "towel", s, p, None)
+    assert (d.dx, d.dy) == (0, 1) and "offset" in d.reasoning
+    seen = _state(gripper=(0.6, -0.2, 0.1), towel=(0.6, -0.25, 0.017))
+    seen.hints.update(ee_x_m=0.0, ee_y_m=0.0, ee_z_m=0.05)
+    rules.apply_proprioception(seen)  # in view: only the height is taken from the hints
+    assert seen.centres["gripper"].tolist() == [0.6, -0.2, 0.05]
+
+
+def test_a_sphere_is_grasped_at_its_equator() -> None:
+    p = rules.RuleParams()
+    pick = SubTask(verb="pick", target="peach")
+    # a 5 cm peach on the table: its visible upper half puts the centre 1.4 cm too high
+    s = _state(gripper=(0.5, 0.1, 0.05), peach=(0.5, 0.1, 0.039))
+    assert rules.direction(pick, "peach", s, p, None).g == 1  # as a box: closes at its top
+    s.tops["peach"] = 0.05
+    d = rules.direction(pick, "peach", s, p, None)
+    assert (d.dz, d.g) == (-1, 0)  # as a sphere: on down to the equator
+    s.centres["gripper"][2] = 0.028
+    assert rules.direction(pick, "peach", s, p, None).g == 1
+    s.tops["peach"] = 0.2  # held up in the air: its centre is where it is seen
+    assert rules.grasp_z("peach", s.centres["peach"], s, p) == s.centres["peach"][2]
