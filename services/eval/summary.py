@@ -100,6 +100,18 @@ def ablation_findings(results: Sequence[Mapping[str, Any]]) -> list[str]:
     return lines or ["- (not enough methods in this run to check the ablation claims)"]
 
 
+def prompt_versions(results: Sequence[Mapping[str, Any]]) -> str:
+    """Which prompt / rules versions answered each task's episodes (recorded since rules v7)."""
+    by_task: dict[str, set[str]] = {}
+    for r in results:
+        seen = by_task.setdefault(r["task"], set())
+        seen.update(r.get("prompts") or ["not recorded"])
+    groups: dict[str, list[str]] = {}
+    for task in sorted(by_task):
+        groups.setdefault(", ".join(sorted(by_task[task])), []).append(task)
+    return "; ".join(f"{', '.join(ts)}: {v}" for v, ts in groups.items())
+
+
 def paper_table(results: Sequence[Mapping[str, Any]]) -> str:
     cells = aggregate(results, ("method", "task", "task_input"))
     out = [
@@ -131,8 +143,9 @@ def write_reports(run: RunDir, readme: Path | None = None) -> str:
     body = (
         f"{n} episodes, seeds {seeds[0]}–{seeds[-1]} ({len(seeds)} per cell at most), "
         f"from `{run.path}`.\n\n{tables}\n**Paper's ablation claims, checked here**\n\n"
-        f"{findings}\n\n**Next to the paper** (real robot, nearest analogue task; the paper's "
-        f"times include real-robot motion and GPT-4V calls)\n\n{paper_table(results)}\n\n"
+        f"{findings}\n\nPrompt versions answering (per episode in its JSON): "
+        f"{prompt_versions(results)}.\n\n**Next to the paper** (real robot, nearest analogue "
+        f"task; the paper's times include real-robot motion and GPT-4V calls)\n\n{paper_table(results)}\n\n"
         f"![success](success.png) ![time](time.png) ![latency](latency.png)\n"
     )
     (run.path / "RESULTS.md").write_text(f"# Evaluation `{run.path.name}`\n\n{body}")

@@ -65,6 +65,7 @@ def test_run_dir_resume_and_reports(tmp_path: Path) -> None:
         _result("put_in_bowl", "vlmpc-pd", 0, False, 5.0),
         _result("put_in_bowl", "vlmpc-pd", 1, False, 5.0),
     ]
+    rows[0]["prompts"] = ["local-rules.v7"]
     for i, r in enumerate(rows):
         run.save(EpisodeKey(str(r["task"]), str(r["method"]), "language", i), r)
     assert run.done(EpisodeKey("put_in_bowl", "vlmpc", "language", 0))
@@ -73,6 +74,7 @@ def test_run_dir_resume_and_reports(tmp_path: Path) -> None:
     body = write_reports(run, readme=readme)
     assert "| vlmpc | 100 (2) · 11.0 |" in body
     assert "| vlmpc-rs | 50 (2) · 25.0 |" in body
+    assert "put_in_bowl: local-rules.v7, not recorded" in body
     text = readme.read_text()
     assert "\nold\n" not in text and "tail" in text and "r/success.png" in text
     for f in ("results.csv", "success.png", "time.png", "latency.png", "RESULTS.md"):
