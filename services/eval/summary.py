@@ -145,7 +145,8 @@ def write_reports(run: RunDir, readme: Path | None = None) -> str:
         f"from `{run.path}`.\n\n{tables}\n**Paper's ablation claims, checked here**\n\n"
         f"{findings}\n\nPrompt versions answering (per episode in its JSON): "
         f"{prompt_versions(results)}.\n\n**Next to the paper** (real robot, nearest analogue "
-        f"task; the paper's times include real-robot motion and GPT-4V calls)\n\n{paper_table(results)}\n\n"
+        f"task; the paper's times include real-robot motion and GPT-4V calls)\n\n"
+        f"{paper_table(results)}\n\n"
         f"![success](success.png) ![time](time.png) ![latency](latency.png)\n"
     )
     (run.path / "RESULTS.md").write_text(f"# Evaluation `{run.path.name}`\n\n{body}")
