@@ -42,8 +42,10 @@ eval: $(STAMP)
 	$(EVAL) --tasks all --methods traj-vlmpc --inputs language --seeds 0-9 --parallel 1
 	$(EVAL) --tasks push_button,put_in_bowl --methods $(VLMPCS) --inputs goal --seeds 0-9
 	$(EVAL) --tasks push_button,put_in_bowl --methods vlmpc --inputs language --seeds 0-9
-	$(EVAL) --tasks all --methods $(VLMPCS) --inputs goal --seeds 0-9
-	$(EVAL) --tasks all --methods vlmpc --inputs language --seeds 0-9
+	for t in push_off_table move_to_area wipe_spill long_horizon; do \
+	  $(EVAL) --tasks $$t --methods $(VLMPCS) --inputs goal --seeds 0-9 && \
+	  $(EVAL) --tasks $$t --methods vlmpc --inputs language --seeds 0-9 || exit 1; \
+	done
 	$(BIN)/python -m services.eval report --name sim-eval --runs-dir results --readme README.md
 
 compose-check:
