@@ -101,15 +101,19 @@ def ablation_findings(results: Sequence[Mapping[str, Any]]) -> list[str]:
 
 
 def prompt_versions(results: Sequence[Mapping[str, Any]]) -> str:
-    """Which prompt / rules versions answered each task's episodes (recorded since rules v7)."""
-    by_task: dict[str, set[str]] = {}
+    """Which prompt / rules versions answered which cells (recorded since rules v7)."""
+    cells: dict[tuple[str, str], set[str]] = {}
     for r in results:
-        seen = by_task.setdefault(r["task"], set())
-        seen.update(r.get("prompts") or ["not recorded"])
-    groups: dict[str, list[str]] = {}
-    for task in sorted(by_task):
-        groups.setdefault(", ".join(sorted(by_task[task])), []).append(task)
-    return "; ".join(f"{', '.join(ts)}: {v}" for v, ts in groups.items())
+        cells.setdefault((r["task"], r["method"]), set()).update(
+            r.get("prompts") or ["not recorded"]
+        )
+    groups: dict[str, dict[str, list[str]]] = {}
+    for (task, method), seen in sorted(cells.items()):
+        groups.setdefault(", ".join(sorted(seen)), {}).setdefault(task, []).append(method)
+    return "; ".join(
+        f"{versions}: " + ", ".join(f"{t} ({' '.join(ms)})" for t, ms in tasks.items())
+        for versions, tasks in groups.items()
+    )
 
 
 def paper_table(results: Sequence[Mapping[str, Any]]) -> str:

@@ -74,7 +74,8 @@ def test_run_dir_resume_and_reports(tmp_path: Path) -> None:
     body = write_reports(run, readme=readme)
     assert "| vlmpc | 100 (2) · 11.0 |" in body
     assert "| vlmpc-rs | 50 (2) · 25.0 |" in body
-    assert "put_in_bowl: local-rules.v7, not recorded" in body
+    assert "local-rules.v7, not recorded: put_in_bowl (vlmpc)" in body
+    assert "not recorded: put_in_bowl (vlmpc-pd vlmpc-rs)" in body
     text = readme.read_text()
     assert "\nold\n" not in text and "tail" in text and "r/success.png" in text
     for f in ("results.csv", "success.png", "time.png", "latency.png", "RESULTS.md"):
