@@ -51,7 +51,8 @@ def low_poly_panda_urdf() -> str:
     """The stock Panda URDF drawn with its collision meshes (~50× fewer triangles).
 
     TinyRenderer's cost is dominated by the arm's visual meshes (MBs of OBJ); the collision hulls
-    keep the silhouette, and the colours are ours anyway. Written once per process, atomically.
+    keep the silhouette, and the colours are ours anyway. Written atomically through a uniquely
+    named temporary file, so envs built at once (threads or processes) never trip over each other.
     """
     root = Path(pybullet_data.getDataPath()) / "franka_panda"
     text = (root / "panda.urdf").read_text()
@@ -59,9 +60,10 @@ def low_poly_panda_urdf() -> str:
     text = text.replace("package://", f"{root.as_posix()}/")
     digest = hashlib.sha256(text.encode()).hexdigest()[:12]
     path = Path(tempfile.gettempdir()) / f"vlmpc-sim-panda-{digest}.urdf"
-    if not path.exists():
-        tmp = path.with_suffix(f".{os.getpid()}.tmp")
-        tmp.write_text(text)
+    if not path.exists() or path.read_text() != text:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.stem, suffix=".tmp")
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
         os.replace(tmp, path)
     return str(path)
 

@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
+import tempfile
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from services.common.schemas import Observation
 from services.sim.core import TASKS, expert_action, make_env, run_expert
-from services.sim.robot import Limits
+from services.sim.robot import Limits, low_poly_panda_urdf
 from services.sim.tasks.base import VOCABULARY
 
 SIZE = (48, 48)
@@ -266,3 +271,24 @@ def test_goal_image_does_not_perturb_the_episode(task: str) -> None:
         assert np.array_equal(a.rgb, b.rgb) and a.info == b.info
     with_goal.close()
     without.close()
+
+
+def test_envs_built_at_once_from_a_cold_temp_dir_share_one_robot_file(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # the sim service builds envs on worker threads; the first ones race to write the URDF
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    start = threading.Barrier(8)
+
+    def build(_: int) -> str:
+        start.wait()
+        return low_poly_panda_urdf()
+
+    with ThreadPoolExecutor(8) as pool:
+        paths = set(pool.map(build, range(8)))
+    assert len(paths) == 1
+    (path,) = paths
+    assert "meshes/collision/" in Path(path).read_text()
+    assert [p.name for p in tmp_path.iterdir()] == [Path(path).name]  # no temporaries left
+    env = make_env("push_button", seed=0, image_size=SIZE)
+    env.close()
