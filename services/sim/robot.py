@@ -60,7 +60,7 @@ def low_poly_panda_urdf() -> str:
     text = text.replace("package://", f"{root.as_posix()}/")
     digest = hashlib.sha256(text.encode()).hexdigest()[:12]
     path = Path(tempfile.gettempdir()) / f"vlmpc-sim-panda-{digest}.urdf"
-    if not path.exists() or path.read_text() != text:
+    if not path.exists():  # the name carries the content digest; replace is atomic
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.stem, suffix=".tmp")
         with os.fdopen(fd, "w") as f:
             f.write(text)
