@@ -18,6 +18,21 @@ from services.common.schemas import Action, Box, Observation, PngB64, Strict, Ta
 EpisodeState = Literal["running", "success", "failed"]
 """``failed`` = step limit reached (or the planner gave up) without success."""
 Param = bool | int | float | str
+TaskInput = Literal["language", "goal"]
+"""What an episode's planner is given (paper Table 2): the instruction L and no goal image, or
+the goal image G and neither the instruction nor the task family's name."""
+
+METHOD_INPUTS: dict[str, tuple[TaskInput, ...]] = {
+    "vlmpc": ("language", "goal"),
+    "vlmpc-prior": ("language", "goal"),  # μ_t executed as is: VLMPC without looking ahead
+    "vlmpc-rs": ("language", "goal"),
+    "vlmpc-pd": ("goal",),  # the pixel cost alone needs a goal image
+    "vlmpc-vs": ("language", "goal"),
+    "vlmpc-oracle": ("language", "goal"),
+    "traj-vlmpc": ("language",),  # sub-tasks come from decomposing the instruction
+    "traj-straight": ("language",),  # Traj-VLMPC with only the straight segment
+}
+"""The task inputs each registered method accepts (episode creation refuses the others)."""
 
 
 class PlanRequest(Strict):
@@ -59,8 +74,14 @@ class EpisodeCreate(Strict):
     method: str = Field(default="vlmpc", max_length=64)
     seed: int = Field(default=0, ge=0, le=2**31 - 1)
     max_steps: int | None = Field(default=None, ge=1, le=1000)
-    instruction: str | None = Field(default=None, max_length=2000, description="override")
-    use_goal_image: bool = Field(default=True, description="give the planner the sim's goal G")
+    instruction: str | None = Field(
+        default=None, max_length=2000, description="override of the sim's instruction (language)"
+    )
+    task_input: TaskInput = Field(
+        default="language",
+        description="language: the planner gets the instruction and no goal image; goal: the "
+        "sim's goal image and neither the instruction nor the task name",
+    )
     params: dict[str, Param] = Field(default_factory=dict, description="settings overrides")
 
 
@@ -77,11 +98,13 @@ class EpisodeStatus(Strict):
     task: str
     method: str
     seed: int
-    instruction: str
+    instruction: str = Field(description="the sim's instruction (not sent with goal input)")
+    task_input: TaskInput
     env_id: str
     status: EpisodeState
     done: bool
-    success: bool
+    success: bool = Field(description="task_success and no interference object disturbed")
+    task_success: bool = Field(default=False, description="the task predicate held at the end")
     steps: int
     max_steps: int
     interference_moved: bool | None = None

@@ -149,11 +149,23 @@ class Box(Strict):
 
 
 class TaskSpec(Strict):
-    """What the robot is asked to do: a task family, a language instruction, an optional goal."""
+    """What the robot is asked to do: a language instruction L, a goal image G, or both.
 
-    task: str = Field(min_length=1, max_length=64, description="task family name, e.g. put_in_bowl")
-    instruction: str = Field(min_length=1, max_length=2000)
-    goal_image: PngB64 | None = None
+    A planner given a goal image alone sees no instruction and no task family: the scene's
+    contents come from the images (the evaluation protocol's ``goal`` input).
+    """
+
+    task: str | None = Field(
+        default=None, min_length=1, max_length=64, description="task family, e.g. put_in_bowl"
+    )
+    instruction: str = Field(default="", max_length=2000, description="language instruction L")
+    goal_image: PngB64 | None = Field(default=None, description="goal image G, base64 PNG")
+
+    @model_validator(mode="after")
+    def _an_input(self) -> TaskSpec:
+        if not self.instruction.strip() and self.goal_image is None:
+            raise ValueError("a task needs an instruction or a goal image")
+        return self
 
 
 class Problem(BaseModel):

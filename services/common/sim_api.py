@@ -58,8 +58,11 @@ class CreateEnvRequest(Strict):
 
 
 class StepInfo(Strict):
-    success: bool
-    interference_moved: bool
+    success: bool = Field(description="task_success and not interference_moved")
+    task_success: bool = Field(description="the task predicate holds")
+    interference_moved: bool = Field(
+        description="an object the task must leave alone moved > 2 cm, toppled or was pressed"
+    )
     subgoals_achieved: int = Field(ge=0)
     subgoals_total: int = Field(ge=1)
     subgoal_progress: float = Field(ge=0.0, le=1.0, description="subgoals_achieved / total")

@@ -39,7 +39,9 @@ def _matrix_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tasks", default="all", help=f"comma list or 'all' ({', '.join(TASKS)})")
     p.add_argument("--methods", default="all", help=f"comma list or 'all' ({', '.join(METHODS)})")
     p.add_argument("--inputs", default="language", help="language, goal, or both: 'all'")
-    p.add_argument("--seeds", default="0-9", help="e.g. 0-9 or 0,3,7")
+    p.add_argument(
+        "--seeds", default="dev:10", help="test:20 (first 20 test seeds), dev:0-9, 0-9 or 0,3,7"
+    )
     p.add_argument("--parallel", type=int, default=2, help="episodes in flight at once")
     p.add_argument("--max-steps", type=int, default=None, help="override the task step limit")
     p.add_argument("--planner-url", default=None, help="default: $PLANNER_URL")

@@ -8,6 +8,9 @@ from pathlib import Path
 
 import orjson
 
+from services.common.planner_api import METHOD_INPUTS
+from services.common.seeds import SPLITS, split_seeds
+
 TASKS = (
     "push_button",
     "push_off_table",
@@ -16,7 +19,18 @@ TASKS = (
     "wipe_spill",
     "long_horizon",
 )
-METHODS = ("vlmpc", "vlmpc-rs", "vlmpc-pd", "vlmpc-vs", "vlmpc-oracle", "traj-vlmpc")
+METHODS = (
+    "vlmpc",
+    "vlmpc-prior",
+    "vlmpc-rs",
+    "vlmpc-pd",
+    "vlmpc-vs",
+    "vlmpc-oracle",
+    "traj-vlmpc",
+    "traj-straight",
+)
+BASELINES = {"vlmpc": "vlmpc-prior", "traj-vlmpc": "traj-straight"}
+"""Each planner's own baseline: what it does without looking ahead / without searching."""
 INPUTS = ("language", "goal")
 """Task input as in the paper's Table 2: the language instruction, or a goal image."""
 
@@ -34,7 +48,18 @@ class EpisodeKey:
 
 
 def parse_seeds(spec: str) -> list[int]:
-    """``"0-9"``, ``"0,3,7"`` or ``"0-4,10-14"`` → sorted seeds."""
+    """``"0-9"``, ``"0,3,7"``, ``"0-4,10-14"`` → sorted seeds; ``"test:20"`` → the first 20
+    seeds of the test split, ``"test:20-29"`` → its 21st to 30th (``services.common.seeds``)."""
+    name, sep, rest = spec.partition(":")
+    if sep:
+        if name not in SPLITS:
+            raise ValueError(f"unknown seed split {name!r} (known: {', '.join(SPLITS)})")
+        if "-" in rest:
+            lo, hi = (int(x) for x in rest.split("-", 1))
+            if hi < lo:
+                raise ValueError(f"empty seed range {spec!r}")
+            return split_seeds(name, hi - lo + 1, offset=lo)
+        return split_seeds(name, int(rest))
     seeds: set[int] = set()
     for part in spec.split(","):
         part = part.strip()
@@ -63,7 +88,13 @@ def parse_names(spec: str, allowed: tuple[str, ...], what: str) -> list[str]:
 def build_matrix(
     tasks: list[str], methods: list[str], inputs: list[str], seeds: list[int]
 ) -> list[EpisodeKey]:
-    return [EpisodeKey(*k) for k in itertools.product(tasks, methods, inputs, seeds)]
+    """Every combination a method accepts (``vlmpc-pd`` only on goal input, ``traj-*`` only on
+    language: ``METHOD_INPUTS``)."""
+    return [
+        EpisodeKey(*k)
+        for k in itertools.product(tasks, methods, inputs, seeds)
+        if k[2] in METHOD_INPUTS.get(k[1], INPUTS)
+    ]
 
 
 class RunDir:
@@ -84,7 +115,7 @@ class RunDir:
 
     def save(self, key: EpisodeKey, result: dict[str, object]) -> None:
         tmp = self.result_path(key).with_suffix(".tmp")
-        tmp.write_bytes(orjson.dumps(result, option=orjson.OPT_INDENT_2))
+        tmp.write_bytes(orjson.dumps(result) + b"\n")
         tmp.replace(self.result_path(key))  # atomic: a killed run never leaves half a result
 
     def results(self) -> list[dict[str, object]]:

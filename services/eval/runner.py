@@ -54,6 +54,34 @@ def summarise_steps(steps: Sequence[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+def decision_columns(steps: Sequence[dict[str, Any]]) -> dict[str, list[Any]]:
+    """Each step's decision record (``trace["decision"]``) and timings, as columns: the compact
+    audit trail of an episode (which candidate, the baseline or not, cost spreads, timings)."""
+    cols: dict[str, list[Any]] = defaultdict(list)
+    records = [(s.get("trace") or {}).get("decision") or {} for s in steps]
+    terms = sorted({t for d in records for t in d.get("costs") or {}})
+    timing_keys = sorted({k for s in steps for k in (s.get("timings") or {}).get("planner") or {}})
+    for s, d in zip(steps, records, strict=True):
+        cols["chosen"].append(d.get("chosen"))
+        cols["baseline_chosen"].append(d.get("baseline_chosen"))
+        cols["candidates"].append(d.get("candidates"))
+        cols["subtask"].append(d.get("subtask"))
+        for t in terms:
+            cols[f"cost_{t}"].append((d.get("costs") or {}).get(t))
+        timings = s.get("timings") or {}
+        cols["step_ms"].append(round(float(timings.get("total_ms", 0.0)), 1))
+        for k in timing_keys:
+            v = (timings.get("planner") or {}).get(k)
+            cols[f"planner_{k}"].append(None if v is None else round(float(v), 1))
+    return dict(cols)
+
+
+def baseline_share(decisions: dict[str, list[Any]]) -> float | None:
+    """Fraction of the steps with a choice where the baseline candidate was the one chosen."""
+    flags = [b for b in decisions.get("baseline_chosen", []) if b is not None]
+    return round(sum(flags) / len(flags), 4) if flags else None
+
+
 async def run_episode(
     planner: PlannerClient, key: EpisodeKey, max_steps: int | None, keep_gif: bool, run: RunDir
 ) -> dict[str, Any]:
@@ -64,7 +92,7 @@ async def run_episode(
             method=key.method,
             seed=key.seed,
             max_steps=max_steps,
-            use_goal_image=key.task_input == "goal",
+            task_input=key.task_input,  # type: ignore[arg-type]
         )
     )
     steps: list[dict[str, Any]] = []
@@ -79,18 +107,22 @@ async def run_episode(
             (run.gifs / f"{key.slug}.gif").write_bytes(await planner.video(ep.id))
     finally:
         await planner.delete(ep.id)
+    decisions = decision_columns(steps)
     return {
         "task": key.task,
         "method": key.method,
         "task_input": key.task_input,
         "seed": key.seed,
         "success": status.success,
+        "task_success": status.task_success,
+        "interference_moved": status.interference_moved,
         "steps": status.steps,
         "max_steps": status.max_steps,
         "wall_time_s": round(time.perf_counter() - t0, 3),
-        "interference_moved": status.interference_moved,
         "instruction": status.instruction,
+        "baseline_chosen_share": baseline_share(decisions),
         **summarise_steps(steps),
+        "decisions": decisions,
     }
 
 

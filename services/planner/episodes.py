@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from services.common.planner_api import EpisodeCreate, EpisodeState, Timings
+from services.common.planner_api import METHOD_INPUTS, EpisodeCreate, EpisodeState, Timings
 from services.common.schemas import Box, TaskSpec
 from services.planner.base import Clients, EpisodeContext, History, Planner, make_planner
 from services.planner.deps import DependencyError, call
@@ -65,11 +65,32 @@ def boxes_by_role(overlays: list[Box]) -> list[tuple[str, Box]]:
     return list(zip(roles, overlays, strict=False))
 
 
+def task_view(record: TaskSpec, req: EpisodeCreate) -> TaskSpec:
+    """What the planner (and so the gateway) is given: the instruction alone for ``language``,
+    the goal image alone for ``goal`` — no instruction and no task family name."""
+    if req.task_input == "goal":
+        return TaskSpec(goal_image=record.goal_image)
+    return TaskSpec(task=record.task, instruction=req.instruction or record.instruction)
+
+
+def check_task_input(req: EpisodeCreate) -> None:
+    """The method accepts this task input, and an instruction override comes with language."""
+    accepted = METHOD_INPUTS.get(req.method, ("language", "goal"))
+    if req.task_input not in accepted:
+        raise ValueError(
+            f"method {req.method} takes {' or '.join(accepted)} input, not {req.task_input}"
+        )
+    if req.task_input == "goal" and req.instruction:
+        raise ValueError("an instruction override needs task_input 'language'")
+
+
 @dataclass
 class Episode:
     id: str
     method: str
-    task: TaskSpec
+    task: TaskSpec  # the planner's view of the task (see task_view)
+    record: TaskSpec  # the sim's task: family and instruction, for status and results
+    task_input: str
     seed: int
     env_id: str
     max_steps: int
@@ -82,6 +103,7 @@ class Episode:
     frames: list[np.ndarray] = field(default_factory=list)
     status: EpisodeState = "running"
     success: bool = False
+    task_success: bool = False
     interference_moved: bool | None = None
     last_timings: Timings | None = None
     lock: asyncio.Lock = field(default_factory=asyncio.Lock)
@@ -92,8 +114,9 @@ class Episode:
 
     def write_outputs(self, gif: bool) -> None:
         self.out_dir.mkdir(parents=True, exist_ok=True)
-        summary = {"id": self.id, "method": self.method, "task": self.task.task,
-                   "seed": self.seed, "status": self.status, "steps": len(self.steps)}  # fmt: skip
+        summary = {"id": self.id, "method": self.method, "task": self.record.task,
+                   "task_input": self.task_input, "seed": self.seed, "status": self.status,
+                   "steps": len(self.steps)}  # fmt: skip
         (self.out_dir / "trace.json").write_text(json.dumps({**summary, "trace": self.steps}))
         if gif and self.frames:
             (self.out_dir / "video.gif").write_bytes(self.video())
@@ -118,6 +141,7 @@ class EpisodeStore:
     async def create(self, req: EpisodeCreate, clients: Clients) -> Episode:
         settings = episode_settings(self.settings, req.params)
         make_planner(req.method, settings)  # KeyError (unknown method) before a sim env exists
+        check_task_input(req)
         try:
             created = await call("sim", clients.sim.create(req.task, seed=req.seed))
         except DependencyError as e:
@@ -129,22 +153,20 @@ class EpisodeStore:
             update={"max_step_m": limits.max_step_m, "max_rot_rad": limits.max_rot_rad}
         )
         planner = make_planner(req.method, settings)
-        task = created.task
-        if req.use_goal_image and task.goal_image is None:
+        record = created.task
+        if req.task_input == "goal" and record.goal_image is None:
             try:
-                task = await call("sim", clients.sim.goal(created.env_id))
+                record = await call("sim", clients.sim.goal(created.env_id))
             except DependencyError:
                 await self._drop_env(clients, created.env_id)
                 raise
-        if not req.use_goal_image:
-            task = task.model_copy(update={"goal_image": None})
-        if req.instruction:
-            task = task.model_copy(update={"instruction": req.instruction})
         eid = uuid.uuid4().hex[:12]
         ep = Episode(
             id=eid,
             method=req.method,
-            task=task,
+            task=task_view(record, req),
+            record=record.model_copy(update={"goal_image": None}),
+            task_input=req.task_input,
             seed=req.seed,
             env_id=created.env_id,
             max_steps=req.max_steps or min(self.settings.max_steps, created.step_limit),
@@ -217,6 +239,7 @@ class EpisodeStore:
         ep.history = ep.history.advanced(ctx.rgb, np.asarray(executed, np.float32))
         ep.state = ctx.state
         ep.success = info.success
+        ep.task_success = info.task_success
         ep.interference_moved = info.interference_moved
         timings = Timings(
             observe_ms=(t_obs - t0) * 1000.0,

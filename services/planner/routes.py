@@ -69,14 +69,16 @@ def _episode(store: EpisodeStore, episode_id: str) -> Episode:
 def _status(ep: Episode) -> EpisodeStatus:
     return EpisodeStatus(
         id=ep.id,
-        task=ep.task.task,
+        task=ep.record.task or "",
         method=ep.method,
         seed=ep.seed,
-        instruction=ep.task.instruction,
+        instruction=ep.task.instruction or ep.record.instruction,
+        task_input=ep.task_input,  # type: ignore[arg-type]
         env_id=ep.env_id,
         status=ep.status,
         done=ep.done,
         success=ep.success,
+        task_success=ep.task_success,
         steps=len(ep.steps),
         max_steps=ep.max_steps,
         interference_moved=ep.interference_moved,

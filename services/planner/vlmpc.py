@@ -9,6 +9,7 @@ from the rest of the *best* sequence.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import functools
 import json
 import time
@@ -29,6 +30,7 @@ from services.common.gateway_api import (
 from services.common.schemas import Box
 from services.planner import conditional_sampling as cs
 from services.planner.base import EpisodeContext, StepDecision, register_planner
+from services.planner.decision import decision_record
 from services.planner.deps import DependencyError, call
 from services.planner.pixel_cost import pixel_cost
 from services.planner.settings import PlannerSettings
@@ -46,10 +48,12 @@ class Variant:
     mean: Literal["vlm", "zero"] = "vlm"
     costs: Literal["switch", "pixel", "vlm"] = "switch"
     predictor: Literal["model", "oracle"] = "model"
+    look_ahead: bool = True  # False: execute μ_t as is (no candidates, prediction or cost)
 
 
 VARIANTS: dict[str, Variant] = {
     "vlmpc": Variant(),
+    "vlmpc-prior": Variant(look_ahead=False),  # VLMPC's own baseline: the sampler's mean
     "vlmpc-rs": Variant(mean="zero"),  # random sampling: μ = 0
     "vlmpc-pd": Variant(costs="pixel"),  # pixel distance cost only
     "vlmpc-vs": Variant(costs="vlm"),  # VLM-assisted cost only
@@ -147,6 +151,13 @@ class VLMPC:
             gripper_flip_p=s.gripper_flip_p,
             include_mean=s.include_mean_candidate and not rs,
         )
+
+    def candidate_config(self) -> cs.SamplingConfig:
+        """What is sampled this step: N candidates, or μ_t alone without looking ahead."""
+        cfg = self.sampling_config()
+        if self.variant.look_ahead:
+            return cfg
+        return dataclasses.replace(cfg, num_samples=1, include_mean=True)
 
     async def _ask_vlm(self, ctx: EpisodeContext, timings: dict[str, float]) -> dict[str, Any]:
         """φs, φC and φD on O_t, concurrently; only those this variant uses."""
@@ -270,16 +281,18 @@ class VLMPC:
         answers = await self._ask_vlm(ctx, timings)
         t0 = time.perf_counter()
         mu, mu_v, mu_sub = self._sampling_mean(answers, ctx.state)
-        seq = cs.sample_sequences(
-            mu, self.sampling_config(), torch.Generator().manual_seed(ctx.seed)
-        )
+        cfg = self.candidate_config()
+        seq = cs.sample_sequences(mu, cfg, torch.Generator().manual_seed(ctx.seed))
         timings["sampling_ms"] = (time.perf_counter() - t0) * 1000.0
         o_t = resize_rgb(ctx.rgb, s.image_size)
-        frames = torch.from_numpy(await self._predict(ctx, seq, o_t, timings))
+        frames = None
+        if self.variant.look_ahead:
+            frames = torch.from_numpy(await self._predict(ctx, seq, o_t, timings))
         # hierarchical cost (§3.3)
         t0 = time.perf_counter()
         c_pixel = None
-        if ctx.goal is not None and self.variant.costs in ("switch", "pixel"):
+        pixel = self.variant.costs in ("switch", "pixel")
+        if frames is not None and ctx.goal is not None and pixel:
             c_pixel = pixel_cost(frames, torch.from_numpy(resize_rgb(ctx.goal, s.image_size)))
         timings["pixel_cost_ms"] = (time.perf_counter() - t0) * 1000.0
         c_vlm, tracked, overlays, remembered = None, None, [], False
@@ -288,15 +301,15 @@ class VLMPC:
             remember_progress(loc, ctx.state)
             loc, remembered = remember_sub_goal(loc, ctx.state)
             overlays = [b for b in [loc.end_effector, loc.sub_goal, *loc.interference] if b]
-            if loc.end_effector is not None and loc.sub_goal is not None:
+            if frames is not None and loc.end_effector is not None and loc.sub_goal is not None:
                 c_vlm, tracked = self._vlm_cost(loc, ctx.rgb.shape, o_t, frames, timings)
         t0 = time.perf_counter()
         if self.variant.costs == "pixel" and c_pixel is None:
             raise ValueError(f"{self.name} needs a goal image (pixel cost only)")
         w_d = float(answers["switch"].result.w_D) if "switch" in answers else 0.5
         if c_pixel is None and c_vlm is None:
-            # nothing to rank by (no goal image, φC lost the gripper or the sub-goal): follow μ_t,
-            # which candidate 0 is, rather than failing the episode's step
+            # nothing to rank by (no look-ahead, no goal image, φC lost the gripper or the
+            # sub-goal): follow μ_t, which candidate 0 is, rather than failing the episode's step
             total = torch.zeros(seq.shape[0])
         else:
             total, w_d = switch_costs(c_pixel, c_vlm, w_d)  # Eq. 15
@@ -321,6 +334,14 @@ class VLMPC:
             },
             "vlm": {k: v.model_dump(mode="json", exclude={"raw"}) for k, v in answers.items()},
             "timings_ms": {k: round(v, 2) for k, v in timings.items()},
+            "decision": decision_record(
+                best,
+                seq.shape[0],
+                0 if cfg.include_mean else None,
+                {"pixel": c_pixel, "vlm": c_vlm, "total": total if seq.shape[0] > 1 else None},
+                w_D=round(float(w_d), 3),
+                subtask=loc.subtask_index if loc is not None else None,
+            ),
         }
         if tracked is not None:
             trace["tracked_best"] = _r(centres(tracked[:, best]), 2)  # [K, T, 2] at image_size

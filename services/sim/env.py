@@ -109,8 +109,10 @@ class SimEnv:
         self._version += 1
         info = self.info()
         info["clipped"] = clipped
-        done = bool(info["success"]) or self.step_count >= self.step_limit
-        info["truncated"] = self.step_count >= self.step_limit and not info["success"]
+        # the episode ends when the task predicate holds, a success only if nothing it had to
+        # leave alone was disturbed
+        done = bool(info["task_success"]) or self.step_count >= self.step_limit
+        info["truncated"] = self.step_count >= self.step_limit and not info["task_success"]
         return (1.0 if info["success"] else 0.0), done, info
 
     def step(self, action: np.ndarray) -> StepResult:
@@ -120,9 +122,11 @@ class SimEnv:
 
     def info(self) -> dict[str, Any]:
         total = len(self.task.subgoals())
+        task_success, moved = bool(self.task.success()), bool(self.task.interference_moved())
         return {
-            "success": bool(self.task.success()),
-            "interference_moved": bool(self.task.interference_moved()),
+            "success": task_success and not moved,
+            "task_success": task_success,
+            "interference_moved": moved,
             "subgoals_achieved": int(self.task.achieved),
             "subgoals_total": total,
             "subgoal_progress": self.task.achieved / total,

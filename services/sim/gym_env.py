@@ -89,7 +89,7 @@ class VlmpcEnv(gym.Env[Obs, np.ndarray]):
         if self.sim is None:
             raise RuntimeError("call reset() before step()")
         reward, _, info = self.sim.act(np.asarray(action, np.float64))
-        return self._obs(), reward, bool(info["success"]), bool(info["truncated"]), info
+        return self._obs(), reward, bool(info["task_success"]), bool(info["truncated"]), info
 
     def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array" or self.sim is None:

@@ -141,7 +141,7 @@ async def get_env(env_id: str, store: StoreDep) -> EnvStatus:
             height=h,
             step=env.step_count,
             step_limit=env.step_limit,
-            done=bool(info["success"]) or env.step_count >= env.step_limit,
+            done=bool(info["task_success"]) or env.step_count >= env.step_limit,
             info=step_info(info),
             snapshots=env.snapshot_count(),
         )

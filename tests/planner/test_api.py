@@ -29,7 +29,7 @@ def _episode(**kw: object) -> EpisodeCreate:
 
 async def test_episode_steps_trace_warm_start_and_gif(local_stack: LocalStack) -> None:
     pc = local_stack.planner
-    ep = await pc.create_episode(_episode())
+    ep = await pc.create_episode(_episode(task_input="goal"))
     assert ep.status == "running" and ep.steps == 0 and ep.max_steps == 2
     first = await pc.step(ep.id)
     second = await pc.step(ep.id)

@@ -292,3 +292,35 @@ def test_envs_built_at_once_from_a_cold_temp_dir_share_one_robot_file(
     assert [p.name for p in tmp_path.iterdir()] == [Path(path).name]  # no temporaries left
     env = make_env("push_button", seed=0, image_size=SIZE)
     env.close()
+
+
+def test_success_requires_the_interference_objects_left_alone() -> None:
+    # the task predicate holds (block pushed off) but the upright block went 3 cm: no success
+    env = make_env("push_off_table", 3, SIZE)
+    env.act(np.zeros(7))
+    up = env.world.position("upright_block")
+    env.world.set_pose("upright_block", up + np.array([0.0, 0.03, 0.0]))
+    flat = env.world.position("flat_block")
+    env.world.set_pose("flat_block", (flat[0], 0.6, -0.5))
+    _, done, info = env.act(np.zeros(7))
+    assert info["task_success"] is True and done is True
+    assert info["interference_moved"] is True and info["success"] is False
+    env.close()
+
+
+def test_a_toppled_bottle_counts_and_a_small_nudge_does_not() -> None:
+    env = make_env("wipe_spill", 4, SIZE)
+    env.act(np.zeros(7))
+    p = env.world.position("bottle")
+    env.world.set_pose("bottle", p + np.array([0.015, 0.0, 0.0]))  # 1.5 cm: within tolerance
+    env.act(np.zeros(7))
+    assert env.info()["interference_moved"] is False
+    tipped = (np.sin(np.pi / 4), 0.0, 0.0, np.cos(np.pi / 4))  # 90° about x, same place
+    env.world.set_pose("bottle", env.world.position("bottle"), tipped)
+    env.act(np.zeros(7))
+    assert env.info()["interference_moved"] is True
+    # latched: setting it back upright does not undo the failure
+    env.world.set_pose("bottle", p)
+    env.act(np.zeros(7))
+    assert env.info()["interference_moved"] is True
+    env.close()

@@ -22,6 +22,7 @@ import numpy as np
 from services.common.gateway_api import DecomposeRequest, DetectRequest, SubTask
 from services.common.schemas import Box
 from services.planner.base import EpisodeContext, StepDecision, register_planner
+from services.planner.decision import decision_record
 from services.planner.deps import call
 from services.planner.settings import PlannerSettings
 from services.planner.traj.config import TrajConfig
@@ -234,6 +235,13 @@ class TrajVLMPC:
             sequence=_r(actions, 5),
             candidates=_r(plan.trajectories.points[:, sub_pts], 3),
             chosen=_r(plan.best_points[sub_pts], 4),
+            decision=decision_record(
+                plan.best,
+                plan.costs.shape[0],
+                0 if cfg.include_straight else None,
+                {"value": plan.value_costs, "total": plan.costs},
+                subtask=cur.sub_index,
+            ),
         )
         if cfg.trace_picture:
             t0 = time.perf_counter()
@@ -258,3 +266,19 @@ class TrajVLMPC:
             overlays=overlays,
             done=done,
         )
+
+
+STRAIGHT_ONLY = {"n_trajectories": 1, "refine_passes": 0, "include_straight": True}
+"""Traj-VLMPC's own baseline: one candidate, the straight segment (no GMM, no refinement)."""
+
+
+@register_planner("traj-straight")
+class TrajStraight(TrajVLMPC):
+    """Traj-VLMPC without the trajectory search: the same sub-tasks, localisation and phases,
+    and always the straight segment to the sub-goal."""
+
+    name = "traj-straight"
+
+    def __init__(self, settings: PlannerSettings, config: TrajConfig | None = None) -> None:
+        base = config or TrajConfig(**settings.traj_params)
+        super().__init__(settings, base.model_copy(update=STRAIGHT_ONLY))

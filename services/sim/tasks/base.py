@@ -18,7 +18,8 @@ VOCABULARY_PATH = Path(__file__).resolve().parents[2] / "common" / "vocabulary.j
 VOCABULARY: dict[str, Any] = json.loads(VOCABULARY_PATH.read_text())
 TABLE_X_M = (0.15, 0.85)
 TABLE_Y_M = (-0.35, 0.35)
-INTERFERENCE_TOL_M = 0.01  # RoboDesk: other objects moved < 1 cm
+INTERFERENCE_TOL_M = 0.02  # the evaluation protocol: an interference object moved > 2 cm
+TOPPLE_RAD = np.deg2rad(45.0)  # ... or tipped over (its up axis turned by more than this)
 DOWN_ROT = np.diag([1.0, -1.0, -1.0])
 assert np.allclose(DOWN_XYZW, (1.0, 0.0, 0.0, 0.0))
 
@@ -50,12 +51,16 @@ class Task(ABC):
     name: ClassVar[str]
     step_limit: ClassVar[int]
     templates: ClassVar[tuple[str, ...]]
+    interference: ClassVar[tuple[str, ...]] = ()
+    """Bodies the task must leave where they are (displaced or toppled: the episode fails)."""
 
     def __init__(self, world: World, robot: Panda, rng: np.random.Generator) -> None:
         self.world, self.robot, self.rng = world, robot, rng
         self.instruction = ""
         self.achieved = 0  # sub-goals achieved so far (latched)
         self.start: dict[str, np.ndarray] = {}
+        self.start_up: dict[str, np.ndarray] = {}
+        self.disturbed: set[str] = set()  # interference objects moved or toppled (latched)
 
     n_subgoals: ClassVar[int] = 1
 
@@ -90,10 +95,18 @@ class Task(ABC):
         return all(self.subgoals())
 
     def interference_moved(self) -> bool:
-        return False
+        return bool(self.disturbed)
 
     def update(self) -> None:
         """Called between physics substeps (tasks with contact effects track them here)."""
+        if self.interference and not self.start_up:
+            self.remember_start(*self.interference)
+            self.start_up = {n: self.up_axis(n) for n in self.interference}
+        for n in self.interference:
+            if n not in self.disturbed and (
+                self.moved_m(n) > INTERFERENCE_TOL_M or self.tilt_rad(n) > TOPPLE_RAD
+            ):
+                self.disturbed.add(n)
         done = self.subgoals()
         k = 0
         while k < len(done) and (done[k] or k < self.achieved):
@@ -109,10 +122,11 @@ class Task(ABC):
         return {c: self.world.position(c) for c in self.classes if c in self.world.bodies}
 
     def state(self) -> dict[str, Any]:
-        return {"achieved": self.achieved}
+        return {"achieved": self.achieved, "disturbed": sorted(self.disturbed)}
 
     def set_state(self, state: dict[str, Any]) -> None:
         self.achieved = int(state["achieved"])
+        self.disturbed = set(state.get("disturbed", ()))
 
     def remember_start(self, *names: str) -> None:
         for n in names:
@@ -120,6 +134,15 @@ class Task(ABC):
 
     def moved_m(self, name: str) -> float:
         return float(np.linalg.norm(self.world.position(name)[:2] - self.start[name][:2]))
+
+    def up_axis(self, name: str) -> np.ndarray:
+        x, y, z, w = self.world.orientation(name)
+        # third column of the rotation matrix of quaternion (x, y, z, w)
+        return np.array([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
+
+    def tilt_rad(self, name: str) -> float:
+        c = float(np.dot(self.up_axis(name), self.start_up[name]))
+        return float(np.arccos(np.clip(c, -1.0, 1.0)))
 
     def pick_instruction(self, **fields: str) -> str:
         template = self.templates[int(self.rng.integers(len(self.templates)))]

@@ -89,6 +89,7 @@ class PushButton(Task):
         return [self.pressed[self.target]]
 
     def interference_moved(self) -> bool:
+        """Another button pressed counts as disturbing it."""
         return any(v for col, v in self.pressed.items() if col != self.target)
 
     def segments(self) -> dict[str, list[tuple[int, int]]]:

@@ -7,7 +7,6 @@ import numpy as np
 
 from services.sim.tasks.base import (
     DOWN_ROT,
-    INTERFERENCE_TOL_M,
     TABLE_Y_M,
     Task,
     Waypoint,
@@ -25,6 +24,7 @@ PUSH_Z_M = 0.012
 @register
 class PushOffTable(Task):
     name = "push_off_table"
+    interference = ("upright_block",)
     step_limit = 60
     templates = (
         "push the flat block off the table",
@@ -65,14 +65,11 @@ class PushOffTable(Task):
 
     def update(self) -> None:
         if not self.start:
-            self.remember_start("flat_block", "upright_block")
+            self.remember_start("flat_block")
         super().update()
 
     def subgoals(self) -> list[bool]:
         return [bool(self.world.position("flat_block")[2] < OFF_TABLE_Z_M)]
-
-    def interference_moved(self) -> bool:
-        return self.moved_m("upright_block") > INTERFERENCE_TOL_M
 
     def arrange_goal(self) -> None:
         x = self.world.position("flat_block")[0]

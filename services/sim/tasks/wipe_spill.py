@@ -8,7 +8,6 @@ import numpy as np
 
 from services.sim.tasks.base import (
     DOWN_ROT,
-    INTERFERENCE_TOL_M,
     Task,
     Waypoint,
     colour,
@@ -128,6 +127,7 @@ class SpillTask(Task):
 @register
 class WipeSpill(SpillTask):
     name = "wipe_spill"
+    interference = ("bottle",)
     n_subgoals = 2
     step_limit = 120
     templates = (
@@ -161,8 +161,6 @@ class WipeSpill(SpillTask):
         raise RuntimeError("could not place the bottle")
 
     def update(self) -> None:
-        if not self.start:
-            self.remember_start("bottle")
         self.spill.update()
         super().update()
 
@@ -172,9 +170,6 @@ class WipeSpill(SpillTask):
     def subgoals(self) -> list[bool]:
         wiped = self.spill.fraction() >= WIPED_FRACTION
         return [self.towel_grasped() or wiped, wiped]
-
-    def interference_moved(self) -> bool:
-        return self.moved_m("bottle") > INTERFERENCE_TOL_M
 
     def arrange_goal(self) -> None:
         arrange_wiped(self, self.spill)
