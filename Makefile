@@ -34,19 +34,20 @@ lint: $(STAMP)
 stack: $(STAMP)
 	$(BIN)/python -m services.launcher
 
-## the committed evaluation (results/sim-eval): resumable, finished episodes are skipped; the
-## VLMPC variants take ~1 s per step here, so the whole matrix is several hours of CPU
-EVAL   := $(BIN)/python -m services.eval run --name sim-eval --runs-dir results --launch --base-port 17200
-VLMPCS := vlmpc,vlmpc-rs,vlmpc-pd,vlmpc-vs,vlmpc-oracle
+## the committed evaluation (results/protocol-v2) on TEST seeds only (services/common/seeds.py):
+## resumable, finished episodes are skipped; VLMPC takes ~1 s per step here, so the whole
+## matrix is many hours of CPU. Each planner's own baseline runs on the same seeds.
+EVAL   := $(BIN)/python -m services.eval run --name protocol-v2 --runs-dir results --launch --base-port 17200
+ABLATE := vlmpc-rs,vlmpc-pd,vlmpc-vs,vlmpc-oracle
+TASKS  := push_button push_off_table put_in_bowl move_to_area wipe_spill long_horizon
 eval: $(STAMP)
-	$(EVAL) --tasks all --methods traj-vlmpc --inputs language --seeds 0-9 --parallel 1
-	$(EVAL) --tasks push_button,put_in_bowl --methods $(VLMPCS) --inputs goal --seeds 0-9
-	$(EVAL) --tasks push_button,put_in_bowl --methods vlmpc --inputs language --seeds 0-9
-	for t in push_off_table move_to_area wipe_spill long_horizon; do \
-	  $(EVAL) --tasks $$t --methods $(VLMPCS) --inputs goal --seeds 0-9 && \
-	  $(EVAL) --tasks $$t --methods vlmpc --inputs language --seeds 0-9 || exit 1; \
+	$(EVAL) --tasks all --methods traj-vlmpc,traj-straight --inputs language --seeds test:20 --parallel 1
+	$(EVAL) --tasks all --methods vlmpc-prior --inputs all --seeds test:20
+	for t in $(TASKS); do $(EVAL) --tasks $$t --methods vlmpc --inputs all --seeds test:20 || exit 1; done
+	for t in $(TASKS); do \
+	  $(EVAL) --tasks $$t --methods $(ABLATE) --inputs goal --seeds test:10 --gifs 0 || exit 1; \
 	done
-	$(BIN)/python -m services.eval report --name sim-eval --runs-dir results --readme README.md
+	$(BIN)/python -m services.eval report --name protocol-v2 --runs-dir results --readme README.md
 
 compose-check:
 	docker-compose -f docker-compose.yml config -q

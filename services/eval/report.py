@@ -21,11 +21,13 @@ CSV_FIELDS = (
     "task_input",
     "seed",
     "success",
+    "task_success",
+    "interference_moved",
     "steps",
     "wall_time_s",
     "vlm_calls",
     "cache_hits",
-    "interference_moved",
+    "baseline_chosen_share",
     "prompts",
     "error",
 )
@@ -48,6 +50,9 @@ def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, flo
 class Cell:
     n: int = 0
     successes: int = 0
+    task_successes: int = 0
+    interference: int = 0
+    steps_sum: int = 0
     time_sum_s: float = 0.0
     success_time_sum_s: float = 0.0
     errors: int = 0
@@ -56,6 +61,9 @@ class Cell:
         self.n += 1
         ok = bool(r.get("success"))
         self.successes += ok
+        self.task_successes += bool(r.get("task_success", ok))
+        self.interference += bool(r.get("interference_moved"))
+        self.steps_sum += int(r.get("steps") or 0)
         t = float(r.get("wall_time_s") or 0.0)
         self.time_sum_s += t
         self.success_time_sum_s += t if ok else 0.0
@@ -66,8 +74,27 @@ class Cell:
         return self.successes / self.n if self.n else 0.0
 
     @property
+    def interval(self) -> tuple[float, float]:
+        return wilson_interval(self.successes, self.n)
+
+    @property
     def mean_time_s(self) -> float:
         return self.time_sum_s / self.n if self.n else float("nan")
+
+    @property
+    def mean_steps(self) -> float:
+        return self.steps_sum / self.n if self.n else float("nan")
+
+    def rate_ci(self) -> str:
+        """``85 [64–95]``: success % and its Wilson 95 % interval."""
+        lo, hi = self.interval
+        return f"{100 * self.rate:.0f} [{100 * lo:.0f}–{100 * hi:.0f}]"
+
+
+def resolved(a: Cell, b: Cell) -> bool:
+    """Two success rates differ only where their 95 % intervals do not overlap."""
+    (alo, ahi), (blo, bhi) = a.interval, b.interval
+    return ahi < blo or bhi < alo
 
 
 def aggregate(
@@ -99,25 +126,51 @@ def _order(values: Iterable[str], preferred: Sequence[str]) -> list[str]:
 def markdown_tables(
     results: Sequence[Mapping[str, Any]], tasks: Sequence[str], methods: Sequence[str]
 ) -> str:
-    """Success rate (%) and mean episode time (s) per task and method, per task input."""
+    """Success % with its Wilson 95 % interval (n) per task and method, one table per input."""
     out: list[str] = []
     for task_input in _order({r["task_input"] for r in results}, ("language", "goal")):
         rows = [r for r in results if r["task_input"] == task_input]
         cells = aggregate(rows, ("method", "task"))
         ts = _order({r["task"] for r in rows}, tasks)
         ms = _order({r["method"] for r in rows}, methods)
-        out.append(f"**Task input: {task_input}** — success rate % (n) · mean episode time s\n")
+        out.append(f"**Task input: {task_input}** — success % [Wilson 95 % interval] (n)\n")
         out.append("| method | " + " | ".join(ts) + " |")
         out.append("|---|" + "---|" * len(ts))
         for m in ms:
             line = [m]
             for t in ts:
                 c = cells.get((m, t))
-                line.append(
-                    "—" if c is None else f"{100 * c.rate:.0f} ({c.n}) · {c.mean_time_s:.1f}"
-                )
+                line.append("—" if c is None else f"{c.rate_ci()} ({c.n})")
             out.append("| " + " | ".join(line) + " |")
         out.append("")
+    return "\n".join(out)
+
+
+def detail_table(
+    results: Sequence[Mapping[str, Any]], tasks: Sequence[str], methods: Sequence[str]
+) -> str:
+    """Every cell: success with interval, task predicate and interference counts, mean steps,
+    mean wall time, and how often the planner's own baseline candidate was the one chosen."""
+    cells = aggregate(results, ("task", "task_input", "method"))
+    share: dict[tuple[Any, ...], list[float]] = defaultdict(list)
+    for r in results:
+        if r.get("baseline_chosen_share") is not None:
+            share[(r["task"], r["task_input"], r["method"])].append(r["baseline_chosen_share"])
+    out = [
+        "| task | input | method | n | success % [95 % CI] | task predicate | interference "
+        "| mean steps | mean wall s | baseline candidate chosen |",
+        "|---|---|---|---:|---|---:|---:|---:|---:|---:|",
+    ]
+    for t in _order({k[0] for k in cells}, tasks):
+        for i in _order({k[1] for k in cells if k[0] == t}, ("language", "goal")):
+            for m in _order({k[2] for k in cells if k[:2] == (t, i)}, methods):
+                c = cells[(t, i, m)]
+                sh = share.get((t, i, m))
+                out.append(
+                    f"| {t} | {i} | {m} | {c.n} | {c.rate_ci()} | {c.task_successes} "
+                    f"| {c.interference} | {c.mean_steps:.1f} | {c.mean_time_s:.1f} "
+                    f"| {'—' if not sh else f'{100 * sum(sh) / len(sh):.0f} %'} |"
+                )
     return "\n".join(out)
 
 
@@ -161,7 +214,7 @@ def _grouped_bars(
 
 
 def _rate_with_ci(c: Cell) -> tuple[float, float, float]:
-    a, b = wilson_interval(c.successes, c.n)
+    a, b = c.interval
     return (100 * c.rate, 100 * (c.rate - a), 100 * (b - c.rate))
 
 

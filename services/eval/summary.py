@@ -6,18 +6,22 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from services.eval.matrix import METHODS, TASKS, RunDir
+from services.common.seeds import split_of
+from services.eval.matrix import BASELINES, METHODS, TASKS, RunDir
 from services.eval.report import (
     Cell,
     aggregate,
+    detail_table,
     markdown_tables,
     plot_latency,
     plot_success,
     plot_time,
+    resolved,
     update_readme,
     write_csv,
 )
 
+_CELL = ("method", "task", "task_input")
 MULTI_SUBGOAL = ("put_in_bowl", "wipe_spill", "long_horizon")
 """Tasks whose goal image alone misleads a pixel cost (paper §3.3: 'from position A to B')."""
 
@@ -45,59 +49,114 @@ PAPER = {
 ABLATION_INPUT = "goal"
 """The paper's ablations (Table 4) use goal images; Traj-VLMPC vs VLMPC (Table 5) language."""
 
+ABLATIONS = ("vlmpc-rs", "vlmpc-pd", "vlmpc-vs", "vlmpc-oracle")
+COMPARISONS = [
+    *((planner, base) for planner, base in BASELINES.items()),
+    *(("vlmpc", a) for a in ABLATIONS),
+    ("traj-vlmpc", "vlmpc"),
+]
+"""(planner, against): each planner against its own baseline, VLMPC against each ablation,
+Traj-VLMPC against VLMPC — always on the same task, task input and seeds."""
 
-def _cmp(a: Cell | None, b: Cell | None) -> tuple[float, float] | None:
-    return None if a is None or b is None else (a.rate - b.rate, a.mean_time_s - b.mean_time_s)
+
+def _verdict(a: Cell, b: Cell) -> str:
+    if not resolved(a, b):
+        return "not resolved"
+    return "resolved, higher" if a.rate > b.rate else "resolved, lower"
+
+
+def _same_seeds(
+    results: Sequence[Mapping[str, Any]], a: tuple[str, str, str], b: tuple[str, str, str]
+) -> tuple[Cell, Cell] | None:
+    """Cells of two (method, task, input) restricted to the seeds both have (like with like)."""
+    by = {
+        k: {r["seed"]: r for r in results if (r["method"], r["task"], r["task_input"]) == k}
+        for k in (a, b)
+    }
+    common = sorted(set(by[a]) & set(by[b]))
+    if not common:
+        return None
+    ca, cb = Cell(), Cell()
+    for seed in common:
+        ca.add(by[a][seed])
+        cb.add(by[b][seed])
+    return ca, cb
+
+
+def comparison_table(results: Sequence[Mapping[str, Any]]) -> str:
+    """Each planner against its baseline and its ablations, with intervals and verdicts."""
+    out = [
+        "| task | input | method | against | n | method % [CI] | against % [CI] | Δ pts "
+        "| Δ mean s | verdict |",
+        "|---|---|---|---|---:|---|---|---:|---:|---|",
+    ]
+    tasks = [t for t in TASKS if any(r["task"] == t for r in results)]
+    for planner, other in COMPARISONS:
+        for task_input in ("language", "goal"):
+            for t in tasks:
+                pair = _same_seeds(results, (planner, t, task_input), (other, t, task_input))
+                if pair is None:
+                    continue
+                a, b = pair
+                out.append(
+                    f"| {t} | {task_input} | {planner} | {other} | {a.n} | {a.rate_ci()} "
+                    f"| {b.rate_ci()} | {100 * (a.rate - b.rate):+.0f} "
+                    f"| {a.mean_time_s - b.mean_time_s:+.1f} | {_verdict(a, b)} |"
+                )
+    return "\n".join(out) if len(out) > 2 else "(no pair of methods run on the same seeds yet)"
 
 
 def ablation_findings(results: Sequence[Mapping[str, Any]]) -> list[str]:
-    """The paper's ablation claims, checked on this run: each line says holds / does not hold."""
-    # like with like: each claim compares two methods on the same task input
-    cells = aggregate(results, ("method", "task", "task_input"))
-    tasks = sorted({r["task"] for r in results})
+    """The paper's ablation claims, checked with resolved differences only (Wilson intervals
+    that do not overlap): each line says on how many tasks the claim is resolved either way."""
+    tasks = [t for t in TASKS if any(r["task"] == t for r in results)]
     lines: list[str] = []
 
-    def cell(method: str, task: str, task_input: str) -> Cell | None:
-        return cells.get((method, task, task_input))
-
-    g, lang = ABLATION_INPUT, "language"
-
-    def verdict(ok: bool) -> str:
-        return "holds" if ok else "does not hold"
-
-    rs = [(t, _cmp(cell("vlmpc-rs", t, g), cell("vlmpc", t, g))) for t in tasks]
-    rs = [(t, d) for t, d in rs if d is not None]
-    if rs:
-        ok = all(d[0] <= 0 and d[1] >= 0 for _, d in rs)
-        detail = ", ".join(f"{t}: Δrate {100 * d[0]:+.0f} pts, Δtime {d[1]:+.1f} s" for t, d in rs)
-        lines.append(
-            f"- VLMPC-RS succeeds less and needs more time than VLMPC ({g} input): "
-            f"{verdict(ok)} ({detail})"
+    def claim(text: str, a: str, b: str, task_input: str, ts: Sequence[str], lower: bool) -> None:
+        pairs = [
+            (t, p)
+            for t in ts
+            if (p := _same_seeds(results, (a, t, task_input), (b, t, task_input))) is not None
+        ]
+        if not pairs:
+            return
+        holds = [t for t, (x, y) in pairs if resolved(x, y) and (x.rate < y.rate) == lower]
+        against = [t for t, (x, y) in pairs if resolved(x, y) and (x.rate < y.rate) != lower]
+        open_ = [t for t, (x, y) in pairs if not resolved(x, y)]
+        detail = ", ".join(f"{t}: {x.rate_ci()} vs {y.rate_ci()} (n={x.n})" for t, (x, y) in pairs)
+        verdict = (
+            f"holds where resolved ({len(holds)} of {len(pairs)} tasks"
+            + (f"; resolved against it on {', '.join(against)}" if against else "")
+            + (f"; not resolved on {', '.join(open_)}" if open_ else "")
+            + ")"
+            if holds
+            else (
+                f"resolved against it on {', '.join(against)}"
+                if against
+                else f"not resolved on any of {len(pairs)} tasks"
+            )
         )
-    pd = [(t, cell("vlmpc-pd", t, g), cell("vlmpc", t, g)) for t in MULTI_SUBGOAL]
-    pd = [(t, a, b) for t, a, b in pd if a is not None and b is not None]
-    # where VLMPC itself never succeeds the comparison says nothing about the pixel cost
-    moot = [t for t, _, b in pd if b.rate == 0]
-    pd = [(t, a, b) for t, a, b in pd if b.rate > 0]
-    if pd:
-        ok = all(a.rate < b.rate for _, a, b in pd)
-        detail = ", ".join(f"{t}: {100 * a.rate:.0f} % vs {100 * b.rate:.0f} %" for t, a, b in pd)
-        if moot:
-            detail += f"; not counted, VLMPC at 0 %: {', '.join(moot)}"
-        lines.append(
-            f"- VLMPC-PD fails on multi-sub-goal tasks (below VLMPC, {g} input): "
-            f"{verdict(ok)} ({detail})"
-        )
-    tr = [(t, _cmp(cell("traj-vlmpc", t, lang), cell("vlmpc", t, lang))) for t in tasks]
-    tr = [(t, d) for t, d in tr if d is not None]
-    if tr:
-        ok = all(d[0] >= 0 and d[1] <= 0 for _, d in tr)
-        detail = ", ".join(f"{t}: Δrate {100 * d[0]:+.0f} pts, Δtime {d[1]:+.1f} s" for t, d in tr)
-        lines.append(
-            f"- Traj-VLMPC is faster and at least as successful as VLMPC (language input): "
-            f"{verdict(ok)} ({detail})"
-        )
-    return lines or ["- (not enough methods in this run to check the ablation claims)"]
+        lines.append(f"- {text} ({task_input} input): {verdict} — {detail}")
+
+    g = ABLATION_INPUT
+    claim("VLMPC-RS succeeds less than VLMPC", "vlmpc-rs", "vlmpc", g, tasks, lower=True)
+    claim(
+        "VLMPC-PD fails on multi-sub-goal tasks (below VLMPC)",
+        "vlmpc-pd", "vlmpc", g, MULTI_SUBGOAL, lower=True,
+    )  # fmt: skip
+    claim("VLMPC-VS succeeds less than VLMPC", "vlmpc-vs", "vlmpc", g, tasks, lower=True)
+    for i in ("language", "goal"):
+        claim("Looking ahead beats the sampling mean (vlmpc above vlmpc-prior)",
+              "vlmpc", "vlmpc-prior", i, tasks, lower=False)  # fmt: skip
+    claim(
+        "The trajectory search beats the straight segment (traj-vlmpc above traj-straight)",
+        "traj-vlmpc", "traj-straight", "language", tasks, lower=False,
+    )  # fmt: skip
+    claim(
+        "Traj-VLMPC at least as successful as VLMPC (above it)",
+        "traj-vlmpc", "vlmpc", "language", tasks, lower=False,
+    )  # fmt: skip
+    return lines or ["- (not enough methods on the same seeds to check the paper's claims)"]
 
 
 def prompt_versions(results: Sequence[Mapping[str, Any]]) -> str:
@@ -126,7 +185,7 @@ def paper_table(results: Sequence[Mapping[str, Any]]) -> str:
     for (task, analogue), rows in PAPER.items():
         for (method, task_input), (rate, t) in rows.items():
             c = cells.get((method, task, task_input))
-            ours = "—" if c is None else f"{100 * c.rate:.0f} ({c.n}) · {c.mean_time_s:.1f}"
+            ours = "—" if c is None else f"{c.rate_ci()} ({c.n}) · {c.mean_time_s:.1f}"
             paper = f"{rate:.0f} · {'—' if t is None else f'{t:.0f}'}"
             out.append(f"| {task} ({analogue}) | {method} | {task_input} | {ours} | {paper} |")
     return "\n".join(out)
@@ -144,16 +203,26 @@ def write_reports(run: RunDir, readme: Path | None = None) -> str:
     plot_latency(results, METHODS, run.path / "latency.png")
     n = len(results)
     seeds = sorted({r["seed"] for r in results})
+    splits = sorted({split_of(s) or "none" for s in seeds})
+    hours = sum(float(r.get("wall_time_s") or 0.0) for r in results) / 3600.0
+    head = (
+        f"{n} episodes on {', '.join(splits)} seeds {seeds[0]}–{seeds[-1]} "
+        f"({len(seeds)} seeds, up to {max(c.n for c in aggregate(results, _CELL).values())} "
+        f"per cell), from `{run.path}`; {hours:.1f} h of episode wall time. Success = the task "
+        f"predicate held and no interference object was displaced > 2 cm or toppled.\n\n"
+    )
     body = (
-        f"{n} episodes, seeds {seeds[0]}–{seeds[-1]} ({len(seeds)} per cell at most), "
-        f"from `{run.path}`.\n\n{tables}\n**Paper's ablation claims, checked here**\n\n"
-        f"{findings}\n\nPrompt versions answering (per episode in its JSON): "
-        f"{prompt_versions(results)}.\n\n**Next to the paper** (real robot, nearest analogue "
-        f"task; the paper's times include real-robot motion and GPT-4V calls)\n\n"
+        f"{head}{tables}\n**Each planner against its own baseline and its ablations** (same "
+        f"seeds; *resolved* only where the Wilson 95 % intervals do not overlap)\n\n"
+        f"{comparison_table(results)}\n\n**The paper's claims, checked with resolved "
+        f"differences only**\n\n{findings}\n\nPrompt versions answering (per episode in its "
+        f"JSON): {prompt_versions(results)}.\n\n**Next to the paper** (real robot, nearest "
+        f"analogue task; the paper's times include real-robot motion and GPT-4V calls)\n\n"
         f"{paper_table(results)}\n\n"
         f"![success](success.png) ![time](time.png) ![latency](latency.png)\n"
     )
-    (run.path / "RESULTS.md").write_text(f"# Evaluation `{run.path.name}`\n\n{body}")
+    detail = f"\n**Every cell**\n\n{detail_table(results, TASKS, METHODS)}\n"
+    (run.path / "RESULTS.md").write_text(f"# Evaluation `{run.path.name}`\n\n{body}{detail}")
     if readme is not None:
         rel = run.path.as_posix()
         section = body.replace("](success.png)", f"]({rel}/success.png)")

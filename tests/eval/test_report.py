@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from services.eval.matrix import EpisodeKey, RunDir, build_matrix, parse_names, parse_seeds
-from services.eval.report import README_END, README_START, wilson_interval
+from services.eval.report import README_END, README_START, Cell, resolved, wilson_interval
 from services.eval.runner import summarise_steps
 from services.eval.summary import ablation_findings, write_reports
 
@@ -24,6 +24,16 @@ def test_seed_and_name_parsing() -> None:
         parse_names("nope", ("vlmpc",), "method")
     keys = build_matrix(["a", "b"], ["m"], ["language"], [0, 1, 2])
     assert len(keys) == 6 and keys[0] == EpisodeKey("a", "m", "language", 0)
+    # named splits: the test seeds are the only ones a reported table uses
+    assert parse_seeds("test:3") == [20_000, 20_001, 20_002]
+    assert parse_seeds("dev:5-6") == [5, 6]
+    with pytest.raises(ValueError, match="unknown seed split"):
+        parse_seeds("val:3")
+    # a method runs only on the task inputs it takes
+    keys = build_matrix(["a"], ["vlmpc-pd", "traj-vlmpc", "vlmpc"], ["language", "goal"], [0])
+    assert {(k.method, k.task_input) for k in keys} == {
+        ("vlmpc-pd", "goal"), ("traj-vlmpc", "language"), ("vlmpc", "language"), ("vlmpc", "goal")
+    }  # fmt: skip
 
 
 def test_wilson_interval_bounds() -> None:
@@ -72,8 +82,12 @@ def test_run_dir_resume_and_reports(tmp_path: Path) -> None:
     readme = tmp_path / "README.md"
     readme.write_text(f"# x\n{README_START}\nold\n{README_END}\ntail\n")
     body = write_reports(run, readme=readme)
-    assert "| vlmpc | 100 (2) · 11.0 |" in body
-    assert "| vlmpc-rs | 50 (2) · 25.0 |" in body
+    assert "| vlmpc | 100 [34–100] (2) |" in body
+    assert "| vlmpc-rs | 50 [9–91] (2) |" in body
+    assert (
+        "| put_in_bowl | language | vlmpc | vlmpc-rs | 2 | 100 [34–100] | 50 [9–91] | +50 " in body
+    )
+    assert "not resolved |" in body
     assert "local-rules.v7, not recorded: put_in_bowl (vlmpc)" in body
     assert "not recorded: put_in_bowl (vlmpc-pd vlmpc-rs)" in body
     text = readme.read_text()
@@ -83,25 +97,40 @@ def test_run_dir_resume_and_reports(tmp_path: Path) -> None:
     assert len((run.path / "results.csv").read_text().splitlines()) == 7
 
 
-def test_ablation_findings_say_which_hold_comparing_the_same_task_input() -> None:
-    rows = [
-        _result("put_in_bowl", "vlmpc", 0, True, 10.0, "goal"),
-        _result("put_in_bowl", "vlmpc-rs", 0, True, 5.0, "goal"),  # faster: claim fails
-        _result("put_in_bowl", "vlmpc-pd", 0, False, 5.0, "goal"),
-        _result("put_in_bowl", "vlmpc", 0, False, 50.0, "language"),
-        _result("put_in_bowl", "traj-vlmpc", 0, True, 2.0, "language"),
-    ]
+def test_claims_are_checked_only_with_resolved_differences() -> None:
+    def cell(method: str, task: str, ok: int, n: int, task_input: str = "goal") -> list[dict]:
+        return [_result(task, method, s, s < ok, 10.0, task_input) for s in range(n)]
+
+    rows = cell("vlmpc", "put_in_bowl", 18, 20) + cell("vlmpc-rs", "put_in_bowl", 2, 20)
+    rows += cell("vlmpc", "push_button", 10, 20) + cell("vlmpc-rs", "push_button", 8, 20)
+    rows += cell("vlmpc-pd", "put_in_bowl", 19, 20)
     text = "\n".join(ablation_findings(rows))
-    assert "needs more time than VLMPC (goal input): does not hold" in text
-    assert "(below VLMPC, goal input): holds (put_in_bowl: 0 % vs 100 %)" in text
-    both_fail = [
-        _result("long_horizon", "vlmpc", 0, False, 50.0, "goal"),
-        _result("long_horizon", "vlmpc-pd", 0, False, 50.0, "goal"),
-    ]
-    text2 = "\n".join(ablation_findings(rows + both_fail))
-    assert "holds (put_in_bowl: 0 % vs 100 %; not counted, VLMPC at 0 %: long_horizon)" in text2
-    # against VLMPC on language input (failed), not on goal input (succeeded)
-    assert "as successful as VLMPC (language input): holds (put_in_bowl: Δrate +100" in text
+    # 90 % vs 10 % of 20 is resolved; 50 % vs 40 % is not
+    assert (
+        "VLMPC-RS succeeds less than VLMPC (goal input): holds where resolved (1 of 2 tasks;"
+        in text
+    )
+    assert "not resolved on push_button" in text
+    assert "below VLMPC) (goal input): not resolved on any of 1 tasks" in text
+    a, b = Cell(), Cell()
+    for r in cell("m", "t", 20, 20):
+        a.add(r)
+    for r in cell("m", "t", 14, 20):
+        b.add(r)
+    assert not resolved(a, b)  # 100 [84-100] vs 70 [48-85]: the intervals overlap at 84-85
+    # only seeds both methods ran are compared
+    more = rows + [_result("put_in_bowl", "vlmpc", 99, False, 10.0, "goal")]
+    assert "(n=20)" in "\n".join(ablation_findings(more))
+
+
+def test_success_needs_the_interference_objects_left_alone_in_the_tables(tmp_path: Path) -> None:
+    run = RunDir(tmp_path, "r")
+    r = _result("push_off_table", "vlmpc", 0, False, 10.0)
+    r.update(task_success=True, interference_moved=True)
+    run.save(EpisodeKey("push_off_table", "vlmpc", "language", 0), r)
+    write_reports(run)
+    text = (run.path / "RESULTS.md").read_text()
+    assert "| push_off_table | language | vlmpc | 1 | 0 [0–79] | 1 | 1 | 10.0 | 10.0 | — |" in text
 
 
 def test_step_summary_counts_calls_hits_and_the_rules_versions() -> None:
