@@ -9,6 +9,7 @@ from __future__ import annotations
 import base64
 import binascii
 import io
+import math
 import zipfile
 from collections.abc import Mapping
 
@@ -22,6 +23,10 @@ MAX_IMAGE_PIXELS = 4096 * 4096
 
 class CodecError(ValueError):
     """A payload that does not decode to what the contract says."""
+
+
+class PayloadTooLarge(CodecError):
+    """A payload that would unpack beyond its limit (answered 413)."""
 
 
 def _b64decode(text: str) -> bytes:
@@ -109,6 +114,27 @@ def decode_npy_b64(
     return decode_npy(_b64decode(text), dtype=dtype, ndim=ndim, shape=shape)
 
 
+def check_shape(
+    shape: tuple[int, ...],
+    dtype: np.dtype,
+    want_dtype: np.dtype | type | None = None,
+    ndim: int | None = None,
+    want_shape: tuple[int | None, ...] | None = None,
+    name: str = "array",
+) -> None:
+    """Check a dtype and shape (``None`` in ``want_shape`` = any size on that axis)."""
+    if want_dtype is not None and dtype != np.dtype(want_dtype):
+        raise CodecError(f"{name}: expected dtype {np.dtype(want_dtype)}, got {dtype}")
+    if ndim is not None and len(shape) != ndim:
+        raise CodecError(f"{name}: expected {ndim} dimensions, got shape {shape}")
+    if want_shape is not None and (
+        len(shape) != len(want_shape)
+        or any(s is not None and s != a for s, a in zip(want_shape, shape, strict=True))
+    ):
+        want = "×".join("*" if s is None else str(s) for s in want_shape)
+        raise CodecError(f"{name}: expected shape {want}, got {shape}")
+
+
 def check_array(
     arr: np.ndarray,
     dtype: np.dtype | type | None = None,
@@ -116,17 +142,8 @@ def check_array(
     shape: tuple[int | None, ...] | None = None,
     name: str = "array",
 ) -> np.ndarray:
-    """Check dtype and shape (``None`` in ``shape`` = any size on that axis)."""
-    if dtype is not None and arr.dtype != np.dtype(dtype):
-        raise CodecError(f"{name}: expected dtype {np.dtype(dtype)}, got {arr.dtype}")
-    if ndim is not None and arr.ndim != ndim:
-        raise CodecError(f"{name}: expected {ndim} dimensions, got shape {arr.shape}")
-    if shape is not None and (
-        arr.ndim != len(shape)
-        or any(s is not None and s != a for s, a in zip(shape, arr.shape, strict=True))
-    ):
-        want = "×".join("*" if s is None else str(s) for s in shape)
-        raise CodecError(f"{name}: expected shape {want}, got {arr.shape}")
+    """Check dtype and shape (``None`` in ``shape`` = any size on that axis), and finiteness."""
+    check_shape(arr.shape, arr.dtype, dtype, ndim, shape, name)
     if arr.dtype.kind == "f" and not np.isfinite(arr).all():
         raise CodecError(f"{name}: contains NaN or inf")
     return arr
@@ -140,20 +157,68 @@ def encode_tensors(arrays: Mapping[str, np.ndarray]) -> bytes:
 
 
 TensorSpec = Mapping[str, tuple[np.dtype | type, tuple[int | None, ...]]]
+MAX_TENSOR_BYTES = 64 * 1024 * 1024
+"""Default cap on the unpacked size of an ``.npz`` body: 1 MiB of deflate can hold 1 GiB."""
+_HEADER_READERS = {
+    (1, 0): np.lib.format.read_array_header_1_0,
+    (2, 0): np.lib.format.read_array_header_2_0,
+}
 
 
-def decode_tensors(data: bytes, spec: TensorSpec | None = None) -> dict[str, np.ndarray]:
-    """``.npz`` body → named arrays, each checked against ``spec`` = {name: (dtype, shape)}."""
-    try:
-        with np.load(io.BytesIO(data), allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
-    except (ValueError, OSError, EOFError, zipfile.BadZipFile, KeyError) as e:
-        raise CodecError(f"not a valid .npz body: {e}") from e
-    if spec is None:
-        return arrays
-    missing = sorted(set(spec) - set(arrays))
+def _declared(zf: zipfile.ZipFile, member: str) -> tuple[tuple[int, ...], np.dtype]:
+    """Shape and dtype from a member's ``.npy`` header, reading nothing of its data."""
+    with zf.open(member) as f:
+        version = np.lib.format.read_magic(f)
+        reader = _HEADER_READERS.get(version)
+        if reader is None:
+            raise CodecError(f"{member}: unsupported .npy format version {version}")
+        shape, _, dtype = reader(f)
+    if dtype.hasobject:
+        raise CodecError(f"{member}: object arrays are refused (they unpickle)")
+    return shape, dtype
+
+
+def _check_headers(
+    zf: zipfile.ZipFile, spec: TensorSpec | None, max_bytes: int | None
+) -> list[str]:
+    """The member names to read, once every declared shape, dtype and size is acceptable."""
+    members = {m.removesuffix(".npy"): m for m in zf.namelist()}
+    names = list(members) if spec is None else list(spec)
+    missing = sorted(set(names) - set(members))
     if missing:
         raise CodecError(f"missing arrays: {', '.join(missing)}")
-    for name, (dtype, shape) in spec.items():
+    total = 0
+    for name in names:
+        shape, dtype = _declared(zf, members[name])
+        if spec is not None:
+            want_dtype, want_shape = spec[name]
+            check_shape(shape, dtype, want_dtype, None, want_shape, name)
+        total += math.prod(shape) * dtype.itemsize
+        if max_bytes is not None and total > max_bytes:
+            raise PayloadTooLarge(
+                f"the arrays declare {total} bytes unpacked, which exceeds the limit of {max_bytes}"
+            )
+    return names
+
+
+def decode_tensors(
+    data: bytes, spec: TensorSpec | None = None, max_bytes: int | None = MAX_TENSOR_BYTES
+) -> dict[str, np.ndarray]:
+    """``.npz`` body → named arrays, each checked against ``spec`` = {name: (dtype, shape)}.
+
+    The headers are checked (shapes, dtypes, the total against ``max_bytes``) before any array is
+    read, so a small archive that unpacks to gigabytes is refused without unpacking it. A fully
+    specified ``spec`` bounds the size by itself: pass ``max_bytes=None`` then.
+    """
+    try:
+        with zipfile.ZipFile(io.BytesIO(data)) as zf:
+            names = _check_headers(zf, spec, max_bytes)
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
+            arrays = {k: z[k] for k in names}
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile, KeyError) as e:
+        if isinstance(e, CodecError):
+            raise
+        raise CodecError(f"not a valid .npz body: {e}") from e
+    for name, (dtype, shape) in (spec or {}).items():
         check_array(arrays[name], dtype=dtype, shape=shape, name=name)
     return arrays

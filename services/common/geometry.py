@@ -81,3 +81,36 @@ class Camera:
         """The same camera for an image resized by (sx, sy) (pixel centres kept aligned)."""
         S = np.array([[sx, 0, 0.5 * (sx - 1)], [0, sy, 0.5 * (sy - 1)], [0, 0, 1.0]])
         return Camera(K=S @ self.K, world_T_cam=self.world_T_cam)
+
+
+MAX_CAMERA_DISTANCE_M = 1000.0
+"""A tabletop camera sits metres from the robot; beyond this a pose is an input error."""
+
+
+def check_camera(
+    K: np.ndarray, world_T_cam: np.ndarray, width: int | None = None, height: int | None = None
+) -> None:
+    """Raise ValueError unless ``K`` is a pinhole of a ``width``×``height`` image and
+    ``world_T_cam`` a rigid transform: garbage cameras make NaN geometry, not errors, later.
+    Without an image size the principal point is not checked."""
+    K = np.asarray(K, np.float64)
+    T = np.asarray(world_T_cam, np.float64)
+    if K.shape != (3, 3) or not np.isfinite(K).all():
+        raise ValueError("intrinsics must be a finite 3×3 matrix")
+    if not (K[0, 0] > 0 and K[1, 1] > 0):
+        raise ValueError("intrinsics: focal lengths fx, fy must be positive")
+    if not np.allclose(K[2], [0.0, 0.0, 1.0]) or K[1, 0] != 0:
+        raise ValueError("intrinsics: the last row must be [0, 0, 1] and K[1][0] zero")
+    if width is not None and height is not None and not (
+        0 <= K[0, 2] <= width and 0 <= K[1, 2] <= height
+    ):
+        raise ValueError(f"intrinsics: principal point outside the {width}×{height} image")
+    if T.shape != (4, 4) or not np.isfinite(T).all():
+        raise ValueError("world_T_cam must be a finite 4×4 matrix")
+    R = T[:3, :3]
+    if not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0]) or not np.allclose(R @ R.T, np.eye(3), atol=1e-4):
+        raise ValueError("world_T_cam must be rigid: orthonormal rotation, last row [0, 0, 0, 1]")
+    if np.linalg.det(R) < 0:
+        raise ValueError("world_T_cam: the rotation is a reflection (determinant -1)")
+    if np.linalg.norm(T[:3, 3]) > MAX_CAMERA_DISTANCE_M:
+        raise ValueError(f"world_T_cam: camera further than {MAX_CAMERA_DISTANCE_M:g} m away")

@@ -12,16 +12,16 @@ predicted videos:
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
 from pydantic import Field
 
 from services.common import codecs
 from services.common.http import ServiceClient
-from services.common.schemas import ACTION_DIM, PngB64, Strict
+from services.common.schemas import ACTION_DIM, ActionValue, PngB64, Strict
 
-ActionRow = list[float]
+ActionRow = Annotated[list[ActionValue], Field(min_length=ACTION_DIM, max_length=ACTION_DIM)]
 
 
 def predict_spec(height: int | None = None, width: int | None = None) -> codecs.TensorSpec:
@@ -96,7 +96,8 @@ class PredictorClient(ServiceClient):
         )
         n, t = np.shape(actions)[:2]
         h, w = np.shape(history_frames)[1:3]
-        out = codecs.decode_tensors(r.content, {"frames": (np.uint8, (n, t, h, w, 3))})
+        spec = {"frames": (np.uint8, (n, t, h, w, 3))}
+        out = codecs.decode_tensors(r.content, spec, max_bytes=None)
         return out["frames"]
 
     async def predict_json(self, request: PredictJSONRequest) -> PredictJSONResponse:

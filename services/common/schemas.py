@@ -24,6 +24,9 @@ from services.common import codecs
 
 ACTION_DIM = 7
 """`[dx, dy, dz, rx, ry, rz, g]` — see :class:`Action`."""
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+"""Actions travel as float32: a larger magnitude would turn into inf on the cast."""
+ActionValue = Annotated[float, Field(ge=-FLOAT32_MAX, le=FLOAT32_MAX)]
 
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 Quat = Annotated[list[float], Field(min_length=4, max_length=4, description="x, y, z, w")]
@@ -52,7 +55,7 @@ class Action(RootModel[list[float]]):
     The simulator clips each action to its per-step limits and workspace and reports the clipping.
     """
 
-    root: list[float] = Field(min_length=ACTION_DIM, max_length=ACTION_DIM)
+    root: list[ActionValue] = Field(min_length=ACTION_DIM, max_length=ACTION_DIM)
 
     @field_validator("root")
     @classmethod
@@ -104,9 +107,12 @@ class Observation(Strict):
 
     @model_validator(mode="after")
     def _rgb_depth_match(self) -> Observation:
+        from services.common.geometry import check_camera
+
         h, w = self.rgb_array().shape[:2]
         if self.depth_array().shape != (h, w):
             raise ValueError("depth must have the same height and width as rgb")
+        check_camera(np.asarray(self.intrinsics), np.asarray(self.world_T_cam), w, h)
         return self
 
 

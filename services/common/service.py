@@ -1,7 +1,8 @@
 """The FastAPI factory every service uses: health, readiness, metrics, errors, request ids.
 
 A service passes its name, settings, routers and readiness checks; everything else — the
-``/healthz``, ``/readyz`` and ``/metrics`` endpoints, problem+json handlers, the body-size limit,
+``/healthz``, ``/readyz`` and ``/metrics`` endpoints, problem+json handlers (with the problem
+responses declared in the OpenAPI document and a true ``Allow`` header), the body-size limit,
 ``X-Request-ID`` handling and per-route Prometheus metrics — is the same everywhere.
 """
 
@@ -25,6 +26,7 @@ from prometheus_client import (
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from services.common.context import REQUEST_ID_HEADER, new_request_id, request_id_var
+from services.common.openapi import install_openapi
 from services.common.problems import install_problem_handlers, problem_response
 from services.common.schemas import Health, Readiness
 from services.common.settings import ServiceSettings
@@ -108,26 +110,19 @@ class RequestContextMiddleware:
                 )
                 await resp(scope, receive, send_wrapper)
                 return
-            received = 0
-
-            async def receive_limited() -> Message:
-                nonlocal received
-                message = await receive()
-                if message["type"] == "http.request":
-                    received += len(message.get("body", b""))
-                    if received > limit:
-                        raise _BodyTooLarge()
-                return message
-
-            try:
-                await self.app(scope, receive_limited, send_wrapper)
-            except _BodyTooLarge:
-                resp = problem_response(
-                    413,
-                    f"request body exceeds the limit of {limit} bytes",
-                    instance=scope.get("path"),
-                )
-                await resp(scope, receive, send_wrapper)
+            if declared is None or not declared.isdigit():
+                # chunked: read it here, so an oversize body is a 413 rather than a parse error
+                body = await _read_limited(receive, limit)
+                if body is None:
+                    resp = problem_response(
+                        413,
+                        f"request body exceeds the limit of {limit} bytes",
+                        instance=scope.get("path"),
+                    )
+                    await resp(scope, receive, send_wrapper)
+                    return
+                receive = _replay(body, receive)
+            await self.app(scope, receive, send_wrapper)
         finally:
             elapsed = time.perf_counter() - start
             route = scope.get("route")
@@ -148,8 +143,36 @@ class RequestContextMiddleware:
             request_id_var.reset(token)
 
 
-class _BodyTooLarge(Exception):
-    pass
+async def _read_limited(receive: Receive, limit: int) -> bytes | None:
+    """The whole request body, or None as soon as it grows beyond ``limit`` bytes."""
+    chunks: list[bytes] = []
+    size = 0
+    while True:
+        message = await receive()
+        if message["type"] != "http.request":
+            break
+        chunk = message.get("body", b"")
+        size += len(chunk)
+        if size > limit:
+            return None
+        chunks.append(chunk)
+        if not message.get("more_body", False):
+            break
+    return b"".join(chunks)
+
+
+def _replay(body: bytes, receive: Receive) -> Receive:
+    """A ``receive`` that hands the app the body already read, then waits for disconnect."""
+    sent = False
+
+    async def replay() -> Message:
+        nonlocal sent
+        if not sent:
+            sent = True
+            return {"type": "http.request", "body": body, "more_body": False}
+        return await receive()
+
+    return replay
 
 
 def create_service_app(
@@ -179,6 +202,7 @@ def create_service_app(
     app.state.metrics = metrics
     app.state.service_name = name
     install_problem_handlers(app)
+    install_openapi(app)
 
     @app.get("/healthz", tags=["ops"])
     async def healthz() -> Health:

@@ -195,7 +195,7 @@ class SimClient(ServiceClient):
         )
         n, t = a.shape[:2]
         spec = {"frames": (np.uint8, (n, t, height, width, 3))}
-        return codecs.decode_tensors(r.content, spec)["frames"]
+        return codecs.decode_tensors(r.content, spec, max_bytes=None)["frames"]
 
     async def ground_truth(self, env_id: str) -> GroundTruth:
         r = await self._call("GET", f"/envs/{env_id}/ground_truth")

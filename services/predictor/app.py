@@ -19,6 +19,7 @@ from services.common.predictor_api import (
     predict_spec,
 )
 from services.common.problems import ProblemError
+from services.common.schemas import ACTION_DIM
 from services.common.service import create_service_app
 from services.predictor.engine import Engine, RequestError
 from services.predictor.settings import PredictorSettings
@@ -100,7 +101,8 @@ async def predict(request: Request, engine: EngineDep) -> Response:
     body = await request.body()
     if ctype == NPZ:
         h, w = engine.image_size
-        arrays = codecs.decode_tensors(body, predict_spec())
+        most = (2 * h * w * 3) + (2 + engine.max_frames) * ACTION_DIM * 4
+        arrays = codecs.decode_tensors(body, predict_spec(), max_bytes=most)
         frames, past, actions = arrays["frames"], arrays["past_actions"], arrays["actions"]
         if frames.shape[1:3] != (h, w):
             raise ProblemError(422, f"frames: expected 2×{h}×{w}×3, got {frames.shape}")

@@ -9,7 +9,7 @@ from fastapi import APIRouter, Depends, Query, Request, Response
 
 from services.common import codecs
 from services.common.problems import ProblemError
-from services.common.schemas import Observation, TaskSpec
+from services.common.schemas import ACTION_DIM, Observation, TaskSpec
 from services.common.sim_api import (
     MAX_SIDE_PX,
     ActionLimits,
@@ -171,11 +171,12 @@ async def step_env(
 Side = Annotated[int | None, Query(ge=8, le=MAX_SIDE_PX)]
 
 
-def size_of(width: int | None, height: int | None) -> tuple[int, int] | None:
-    """An explicit image size, or None for the env's own (both or neither must be given)."""
-    if (width is None) != (height is None):
-        raise ProblemError(422, "give both width and height, or neither")
-    return None if width is None or height is None else (width, height)
+def size_of(env: SimEnv, width: int | None, height: int | None) -> tuple[int, int] | None:
+    """An explicit image size, or None for the env's own; a side not given is the env's."""
+    if width is None and height is None:
+        return None
+    w, h = env.image_size
+    return (width or w, height or h)
 
 
 @router.get("/envs/{env_id}/observation")
@@ -183,8 +184,9 @@ async def get_observation(
     env_id: str, store: StoreDep, width: Side = None, height: Side = None
 ) -> Observation:
     """The current camera observation and proprioception (optionally at another image size)."""
-    size = size_of(width, height)
-    out: Observation = await run(store, env_id, lambda env: env.observe(size))
+    out: Observation = await run(
+        store, env_id, lambda env: env.observe(size_of(env, width, height))
+    )
     return out
 
 
@@ -193,10 +195,9 @@ async def get_goal(
     env_id: str, store: StoreDep, width: Side = None, height: Side = None
 ) -> TaskSpec:
     """The task spec: instruction and goal image (the scene rendered in a goal configuration)."""
-    size = size_of(width, height)
 
     def goal(env: SimEnv) -> TaskSpec:
-        png = codecs.encode_png(env.goal_image(size))
+        png = codecs.encode_png(env.goal_image(size_of(env, width, height)))
         return TaskSpec(task=env.task_name, instruction=env.instruction, goal_image=png)
 
     out: TaskSpec = await run(store, env_id, goal)
@@ -245,7 +246,8 @@ async def rollout_env(
     if store.get_or_none(env_id) is None:
         raise ProblemError(404, f"no environment {env_id!r} (never created, or deleted)")
     spec = {"actions": (np.float32, (None, None, 7))}
-    actions = codecs.decode_tensors(await request.body(), spec)["actions"]
+    most = settings.max_rollout_frames * ACTION_DIM * 4
+    actions = codecs.decode_tensors(await request.body(), spec, max_bytes=most)["actions"]
     n, t = actions.shape[:2]
     if n * t == 0 or n * t > settings.max_rollout_frames:
         raise ProblemError(

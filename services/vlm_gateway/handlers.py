@@ -95,10 +95,14 @@ def _plan(gw: Gateway, p: Prepared) -> tuple[str | None, list[SubTask]]:
 def _start_index(gw: Gateway, p: Prepared, subtasks: list[SubTask]) -> int:
     """First sub-task not reported achieved (an index, or "pick peach"-style text)."""
     if p.req.subtask_index is not None:
-        return min(p.req.subtask_index, len(subtasks) - 1)
+        if p.req.subtask_index >= len(subtasks):
+            raise ProblemError(
+                422, f"subtask_index {p.req.subtask_index}: the plan has {len(subtasks)} sub-tasks"
+            )
+        return p.req.subtask_index
     start = 0
     for item in p.achieved:
-        if item.strip().isdigit():
+        if item.strip().isdecimal() and len(item.strip()) < 10:  # int() refuses "²", 5000 digits
             start = max(start, int(item) + 1)
             continue
         cls = gw.vocab.resolve(item, tuple(gw.vocab.classes))

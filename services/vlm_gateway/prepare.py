@@ -5,13 +5,14 @@ from __future__ import annotations
 import base64
 import binascii
 import hashlib
+import json
 
 import numpy as np
 import orjson
 
 from services.common import codecs
 from services.common.gateway_api import GatewayRequest
-from services.common.geometry import Camera
+from services.common.geometry import Camera, check_camera
 from services.common.problems import ProblemError
 from services.vlm_gateway.backends.base import Detected, Prepared
 from services.vlm_gateway.settings import GatewaySettings
@@ -75,7 +76,13 @@ def prepare(endpoint: str, req: GatewayRequest, s: GatewaySettings) -> Prepared:
     if (req.intrinsics is None) != (req.world_T_cam is None):
         raise ProblemError(422, "intrinsics and world_T_cam go together")
     if req.intrinsics is not None and req.world_T_cam is not None:
-        p.camera = Camera(np.asarray(req.intrinsics, float), np.asarray(req.world_T_cam, float))
+        K, pose = np.asarray(req.intrinsics, float), np.asarray(req.world_T_cam, float)
+        h, w = p.image.shape[:2] if p.image is not None else (None, None)
+        try:
+            check_camera(K, pose, w, h)
+        except ValueError as e:
+            raise ProblemError(422, str(e)) from e
+        p.camera = Camera(K, pose)
     for item in req.achieved:
         if isinstance(item, dict):
             p.hints.update(item)
@@ -94,7 +101,10 @@ def key_parts(p: Prepared, backend: str, fingerprint: str) -> list[bytes | str]:
         else:
             parts.append(f"{arr.dtype}{arr.shape}")
             parts.append(hashlib.sha256(np.ascontiguousarray(arr).data).digest())
-    parts.append(orjson.dumps(fields, option=orjson.OPT_SORT_KEYS))
+    try:
+        parts.append(orjson.dumps(fields, option=orjson.OPT_SORT_KEYS))
+    except orjson.JSONEncodeError:  # integers beyond 64 bits, which orjson does not write
+        parts.append(json.dumps(fields, sort_keys=True, separators=(",", ":")).encode())
     return parts
 
 

@@ -162,7 +162,7 @@ def test_json_errors(client: TestClient, history) -> None:
 def test_oversize_requests_are_413(client: TestClient, history) -> None:
     frames, past = history
     r = client.post("/predict", content=_body(frames, past, candidate_actions(13, 5)), headers=NPZ)
-    _problem(r, 413, "65 frames exceeds the limit of 64")
+    _problem(r, 413, "exceeds the limit of 7992")
     assert (
         client.post(
             "/predict", content=_body(frames, past, candidate_actions(16, 4)), headers=NPZ

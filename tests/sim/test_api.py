@@ -191,7 +191,7 @@ def test_rollout_rejects_bad_bodies(client: TestClient, env_id: str) -> None:
     problem(post({"actions": np.zeros((2, 2, 7), np.float64)}), 422)
     problem(post({"actions": np.full((1, 1, 7), np.nan, np.float32)}), 422)
     problem(post({"other": np.zeros((1, 1, 7), np.float32)}), 422)
-    problem(post({"actions": np.zeros((9, 8, 7), np.float32)}), 422)  # over max_rollout_frames
+    problem(post({"actions": np.zeros((9, 8, 7), np.float32)}), 413)  # over max_rollout_frames
     problem(post({"actions": np.zeros((1, 1, 7), np.float32)}, params={"width": 4}), 422)
     problem(client.post(url, content=b"garbage", headers=NPZ), 422)
     problem(client.post(url, json={"actions": [[[0] * 7]]}), 415)
@@ -222,5 +222,9 @@ def test_observation_and_goal_at_another_size(client: TestClient, env_id: str) -
     assert codecs.decode_png(spec.goal_image).shape == (32, 32, 3)
     own = client.get(f"/envs/{env_id}/observation").json()
     assert Observation.model_validate(own).rgb_array().shape == (40, 48, 3)
-    problem(client.get(f"/envs/{env_id}/observation", params={"width": 64}), 422)
+    # one side alone is what the schema admits: the other is the env's own (40 high)
+    one = client.get(f"/envs/{env_id}/observation", params={"width": 64})
+    assert Observation.model_validate(one.json()).rgb_array().shape == (40, 64, 3)
+    one = client.get(f"/envs/{env_id}/goal", params={"height": 24}).json()["goal_image"]
+    assert codecs.decode_png(one).shape == (24, 48, 3)
     problem(client.get(f"/envs/{env_id}/goal", params={"width": 64, "height": 2000}), 422)
