@@ -43,7 +43,7 @@ def _as_problem(response: dict[str, Any], status: int) -> dict[str, Any]:
     """Keep a declared non-problem body (``/readyz``'s 503 is a Readiness); else a Problem."""
     content = response.get("content", {})
     schemas = [c.get("schema", {}) for c in content.values()]
-    own = [s for s in schemas if s and s.get("$ref") != _FASTAPI_422]
+    own = [s for s in schemas if s and s.get("$ref") not in (_FASTAPI_422, PROBLEM_REF["$ref"])]
     if own:
         return response
     desc = response.get("description")

@@ -86,6 +86,9 @@ class EpisodeStatus(Strict):
     max_steps: int
     interference_moved: bool | None = None
     last_timings: Timings | None = None
+    reason: str | None = Field(
+        default=None, description="why a failed episode ended early (e.g. its sim env was lost)"
+    )
     outputs: str = Field(description="folder of this episode's trace.json and video.gif")
 
 

@@ -65,6 +65,7 @@ def create_app(settings: PlannerSettings | None = None, clients: Clients | None 
         try:
             yield
         finally:
+            await app.state.store.close(app.state.clients)
             if own:
                 for c in (app.state.clients.sim, app.state.clients.gateway):
                     await c.aclose()

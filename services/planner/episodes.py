@@ -23,6 +23,7 @@ import numpy as np
 
 from services.common.planner_api import EpisodeCreate, EpisodeState, Timings
 from services.common.schemas import Box, TaskSpec
+from services.planner.admission import admit
 from services.planner.base import Clients, EpisodeContext, History, Planner, make_planner
 from services.planner.deps import DependencyError, call
 from services.planner.render import draw_boxes, encode_gif
@@ -52,6 +53,13 @@ def episode_settings(base: PlannerSettings, params: dict[str, Any]) -> PlannerSe
     if traj_params:
         TrajConfig(**traj_params)  # pydantic.ValidationError is a ValueError: a 422
     return PlannerSettings.model_validate({**base.model_dump(), **flat, "traj_params": traj_params})
+
+
+def _end_if_env_lost(ep: Episode, e: DependencyError) -> None:
+    """A sim that answers 404 for the env has lost it (restarted): the episode cannot go on."""
+    if e.service == "sim" and getattr(e.__cause__, "status", None) == 404:
+        ep.status, ep.reason = "failed", f"the sim environment was lost: {e.detail}"
+        ep.write_outputs(gif=True)
 
 
 def step_seed(seed: int, step: int) -> int:
@@ -84,6 +92,7 @@ class Episode:
     success: bool = False
     interference_moved: bool | None = None
     last_timings: Timings | None = None
+    reason: str | None = None
     lock: asyncio.Lock = field(default_factory=asyncio.Lock)
 
     @property
@@ -93,7 +102,8 @@ class Episode:
     def write_outputs(self, gif: bool) -> None:
         self.out_dir.mkdir(parents=True, exist_ok=True)
         summary = {"id": self.id, "method": self.method, "task": self.task.task,
-                   "seed": self.seed, "status": self.status, "steps": len(self.steps)}  # fmt: skip
+                   "seed": self.seed, "status": self.status, "steps": len(self.steps),
+                   "reason": self.reason}  # fmt: skip
         (self.out_dir / "trace.json").write_text(json.dumps({**summary, "trace": self.steps}))
         if gif and self.frames:
             (self.out_dir / "video.gif").write_bytes(self.video())
@@ -140,6 +150,7 @@ class EpisodeStore:
             task = task.model_copy(update={"goal_image": None})
         if req.instruction:
             task = task.model_copy(update={"instruction": req.instruction})
+        await admit(settings, planner, task, clients, lambda: self._drop_env(clients, created.env_id))
         eid = uuid.uuid4().hex[:12]
         ep = Episode(
             id=eid,
@@ -179,7 +190,17 @@ class EpisodeStore:
         if ep.lock.locked():
             raise EpisodeConflict(f"episode {ep.id} is already taking a step")
         async with ep.lock:
-            return await self._step(ep, clients)
+            try:
+                return await self._step(ep, clients)
+            except DependencyError as e:
+                _end_if_env_lost(ep, e)
+                raise
+
+    async def close(self, clients: Clients) -> None:
+        """On shutdown: free the sim envs of running episodes (they cannot outlive the process)."""
+        for ep in self.episodes.values():
+            if not ep.done:
+                await self._drop_env(clients, ep.env_id)
 
     async def _step(
         self, ep: Episode, clients: Clients

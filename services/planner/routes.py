@@ -81,6 +81,7 @@ def _status(ep: Episode) -> EpisodeStatus:
         max_steps=ep.max_steps,
         interference_moved=ep.interference_moved,
         last_timings=ep.last_timings,
+        reason=ep.reason,
         outputs=str(ep.out_dir),
     )
 

@@ -18,6 +18,7 @@ from services.common.predictor_api import (
     PredictJSONResponse,
     predict_spec,
 )
+from services.common.openapi import problems
 from services.common.problems import ProblemError
 from services.common.schemas import ACTION_DIM
 from services.common.service import create_service_app
@@ -80,10 +81,16 @@ def _decode_json(body: bytes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     "/predict",
     response_class=Response,
     responses={
-        200: {"content": {NPZ: {}, "application/json": {}}},
+        200: {
+            "content": {
+                NPZ: {"schema": {"type": "string", "format": "binary"}},
+                "application/json": {"schema": PredictJSONResponse.model_json_schema()},
+            }
+        },
         413: {"description": "N×T beyond PREDICTOR_MAX_FRAMES"},
         415: {"description": "body neither application/x-npz nor application/json"},
         422: {"description": "bad shapes, dtypes, NaN/inf, undecodable body"},
+        503: {"description": "the model is not loaded, or the predictor is busy"},
     },
     openapi_extra={
         "requestBody": {
@@ -123,7 +130,7 @@ async def predict(request: Request, engine: EngineDep) -> Response:
     raise ProblemError(415, f"content-type must be {NPZ} or application/json, got {ctype!r}")
 
 
-@router.get("/model")
+@router.get("/model", responses=problems(503))
 async def model(engine: EngineDep) -> ModelInfo:
     """The served model: architecture, parameters, resolution, checkpoint hash, metrics."""
     return ModelInfo(**engine.info())

@@ -8,6 +8,7 @@ import numpy as np
 from fastapi import APIRouter, Depends, Query, Request, Response
 
 from services.common import codecs
+from services.common.openapi import problems
 from services.common.problems import ProblemError
 from services.common.schemas import ACTION_DIM, Observation, TaskSpec
 from services.common.sim_api import (
@@ -32,7 +33,8 @@ from services.sim.tasks import TASKS
 from services.sim.world import TIME_STEP_S
 
 router = APIRouter(tags=["sim"])
-NPZ: dict[str, Any] = {"content": {codecs.NPZ_MEDIA_TYPE: {}}}
+BINARY: dict[str, Any] = {"schema": {"type": "string", "format": "binary"}}
+NPZ: dict[str, Any] = {"content": {codecs.NPZ_MEDIA_TYPE: BINARY}}
 
 
 def get_store(request: Request) -> EnvStore:
@@ -92,7 +94,7 @@ async def list_tasks(settings: SettingsDep) -> TasksResponse:
     return TasksResponse(tasks=infos, limits=action_limits(settings))
 
 
-@router.post("/envs", status_code=201)
+@router.post("/envs", status_code=201, responses=problems(429))
 async def create_env(
     req: CreateEnvRequest, store: StoreDep, settings: SettingsDep, response: Response
 ) -> EnvCreated:
@@ -226,7 +228,12 @@ async def restore_env(env_id: str, req: RestoreRequest, store: StoreDep) -> Obse
     return out
 
 
-@router.post("/envs/{env_id}/rollout", response_class=Response, responses={200: NPZ})
+@router.post(
+    "/envs/{env_id}/rollout",
+    response_class=Response,
+    responses={200: NPZ, **problems(415)},
+    openapi_extra={"requestBody": {"content": {codecs.NPZ_MEDIA_TYPE: BINARY}, "required": True}},
+)
 async def rollout_env(
     env_id: str,
     request: Request,
