@@ -16,6 +16,7 @@ from starlette.types import Scope
 from services.common.codecs import CodecError, PayloadTooLarge
 
 PROBLEM_MEDIA_TYPE = "application/problem+json"
+_FASTAPI_BODY_ERROR = "There was an error parsing the body"
 log = logging.getLogger(__name__)
 
 TITLES = {
@@ -130,6 +131,9 @@ def install_problem_handlers(app: FastAPI) -> None:
     async def _http(request: Request, exc: StarletteHTTPException) -> Response:
         detail = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
         headers = getattr(exc, "headers", None)
+        if exc.status_code == 400 and detail == _FASTAPI_BODY_ERROR:
+            # FastAPI's answer to a body that is not UTF-8: the same 422 as any undecodable body
+            return problem_response(422, "the body is not UTF-8 JSON", instance=request.url.path)
         if exc.status_code == 405:
             allow = ", ".join(allowed_methods(app, request.scope))
             if request.method == "OPTIONS":  # RFC 9110 §9.3.7: the methods of the resource
