@@ -112,5 +112,5 @@ def check_camera(
         raise ValueError("world_T_cam must be rigid: orthonormal rotation, last row [0, 0, 0, 1]")
     if np.linalg.det(R) < 0:
         raise ValueError("world_T_cam: the rotation is a reflection (determinant -1)")
-    if np.linalg.norm(T[:3, 3]) > MAX_CAMERA_DISTANCE_M:
+    if np.abs(T[:3, 3]).max() > MAX_CAMERA_DISTANCE_M:  # per axis: no overflow in a norm
         raise ValueError(f"world_T_cam: camera further than {MAX_CAMERA_DISTANCE_M:g} m away")

@@ -8,10 +8,8 @@ from typing import Any
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
-from fastapi.routing import APIRoute
 from starlette.exceptions import HTTPException as StarletteHTTPException
-from starlette.routing import Match
-from starlette.types import Scope
+from starlette.routing import compile_path
 
 from services.common.codecs import CodecError, PayloadTooLarge
 
@@ -87,13 +85,17 @@ def _clean_errors(errors: Any) -> list[dict[str, Any]]:
     return out
 
 
-def allowed_methods(app: FastAPI, scope: Scope) -> list[str]:
-    """Every method some route serves at this path (Starlette names only the first route's)."""
-    methods = {"OPTIONS"}
-    for route in app.router.routes:
-        if isinstance(route, APIRoute) and route.matches(scope)[0] != Match.NONE:
-            methods |= route.methods
-    return sorted(methods)
+_METHODS = {"get", "put", "post", "delete", "patch", "head", "options", "trace"}
+
+
+def allowed_methods(app: FastAPI, path: str) -> list[str]:
+    """Every method the OpenAPI document declares at this path (Starlette names only the methods
+    of the first route matching the path, not those of the resource)."""
+    methods = set()
+    for template, item in app.openapi().get("paths", {}).items():
+        if compile_path(template)[0].match(path):
+            methods |= {m.upper() for m in item if m in _METHODS}
+    return sorted(methods | {"OPTIONS"}) if methods else []
 
 
 def install_problem_handlers(app: FastAPI) -> None:
@@ -135,7 +137,9 @@ def install_problem_handlers(app: FastAPI) -> None:
             # FastAPI's answer to a body that is not UTF-8: the same 422 as any undecodable body
             return problem_response(422, "the body is not UTF-8 JSON", instance=request.url.path)
         if exc.status_code == 405:
-            allow = ", ".join(allowed_methods(app, request.scope))
+            allow = ", ".join(allowed_methods(app, request.url.path)) or (headers or {}).get(
+                "Allow", ""
+            )
             if request.method == "OPTIONS":  # RFC 9110 §9.3.7: the methods of the resource
                 return Response(status_code=204, headers={"Allow": allow})
             headers = {**(headers or {}), "Allow": allow}
