@@ -40,9 +40,14 @@ def _client() -> TestClient:
     return TestClient(create_service_app("t", settings, routers=[router]))
 
 
-def npz_bomb(shape: tuple[int, ...], dtype: str = "<f4", name: str = "actions") -> bytes:
+def npz_bomb(
+    shape: tuple[int, ...],
+    dtype: str = "<f4",
+    name: str = "actions",
+    extra: dict[str, np.ndarray] | None = None,
+) -> bytes:
     """A deflated ``.npz`` whose header declares ``shape`` and whose data are zeros, written in
-    chunks so that building it never holds the array."""
+    chunks so that building it never holds the array (plus ``extra`` small arrays)."""
     header = io.BytesIO()
     np.lib.format.write_array_header_1_0(
         header, {"descr": dtype, "fortran_order": False, "shape": shape}
@@ -50,6 +55,8 @@ def npz_bomb(shape: tuple[int, ...], dtype: str = "<f4", name: str = "actions") 
     size = int(np.prod(shape)) * np.dtype(dtype).itemsize
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as zf:
+        for key, arr in (extra or {}).items():
+            zf.writestr(f"{key}.npy", codecs.encode_npy(arr))
         with zf.open(f"{name}.npy", "w", force_zip64=True) as f:
             f.write(b"\x93NUMPY\x01\x00" + header.getvalue()[8:])
             chunk = bytes(1 << 20)

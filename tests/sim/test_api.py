@@ -228,3 +228,13 @@ def test_observation_and_goal_at_another_size(client: TestClient, env_id: str) -
     one = client.get(f"/envs/{env_id}/goal", params={"height": 24}).json()["goal_image"]
     assert codecs.decode_png(one).shape == (24, 48, 3)
     problem(client.get(f"/envs/{env_id}/goal", params={"width": 64, "height": 2000}), 422)
+
+
+def test_step_with_actions_beyond_float32_is_422(client: TestClient, env_id: str) -> None:
+    for big in (3.5e38, 1e39, 1e300):
+        for slot in (0, 3):
+            action = [0.0] * 7
+            action[slot] = big
+            problem(client.post(f"/envs/{env_id}/step", json={"action": action}), 422)
+    r = client.post(f"/envs/{env_id}/step", json={"action": [0.01, 0, 0, 0, 0, 0, 0]})
+    assert r.status_code == 200, r.text

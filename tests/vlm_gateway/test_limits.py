@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import base64
+import json
 
 import numpy as np
 import pytest
@@ -77,3 +78,60 @@ def test_bad_backend_configuration_fails_at_start() -> None:
 
     with pytest.raises(ProblemError, match="unknown backend"):
         Gateway(GatewaySettings(localize_backend="nope"), LRUStore(), ServiceMetrics("t"))
+
+
+ENDPOINTS = ["direction", "localize", "switch", "decompose", "detect"]
+HUGE = 2**64
+
+
+@pytest.mark.parametrize("endpoint", ENDPOINTS)
+async def test_integers_beyond_64_bits_are_no_500(endpoint: str) -> None:
+    extra = {"prompt": "cube . bowl"} if endpoint == "detect" else {}
+    async with gateway() as (_, client):
+        for body in (
+            request(IMAGE, achieved=[{"grasped": HUGE}], **extra),
+            request(IMAGE, achieved=["1" * 5000, "²"], **extra),
+            request(IMAGE, subtask_index=HUGE, **extra),
+        ):
+            r = await client.post(f"/v1/{endpoint}", json=body)
+            assert r.status_code in (200, 422), r.text
+            assert r.status_code == 200 or r.headers["content-type"] == PROBLEM
+
+
+def _camera(**change: object) -> dict[str, object]:
+    from services.common.geometry import intrinsics_from_fov, look_at
+
+    K = intrinsics_from_fov(128, 128, 60.0).tolist()
+    T = look_at(np.array([1.0, 0.0, 0.8]), np.array([0.4, 0.0, 0.0])).tolist()
+    depth = encode_npy_b64(np.full((128, 128), 1.0, np.float32))
+    return {"intrinsics": K, "world_T_cam": T, "depth": depth, **change}
+
+
+@pytest.mark.parametrize(
+    ("camera", "says"),
+    [
+        (_camera(intrinsics=[[0.0] * 3] * 3), "focal"),
+        (_camera(intrinsics=[[np.nan] * 3] * 3), "finite"),
+        (_camera(world_T_cam=[[0.0] * 4] * 4), "rigid"),
+        (_camera(world_T_cam=[[1e308] * 4] * 4), "rigid"),
+    ],
+)
+async def test_garbage_cameras_are_422_not_nan_reasoning(camera: dict, says: str) -> None:
+    async with gateway() as (_, client):
+        for endpoint in ("localize", "direction"):
+            body = json.dumps(request(IMAGE, **camera))  # NaN as JSON's NaN, as Python sends it
+            r = await client.post(
+                f"/v1/{endpoint}", content=body, headers={"content-type": "application/json"}
+            )
+            assert r.status_code == 422, r.text
+            assert says in r.json()["detail"]
+        r = await client.post("/v1/localize", json=request(IMAGE, **_camera()))
+        assert r.status_code == 200 and "nan" not in r.text.lower()
+
+
+async def test_subtask_index_beyond_the_plan_is_422() -> None:
+    async with gateway() as (_, client):
+        r = await client.post("/v1/localize", json=request(IMAGE, subtask_index=99))
+        assert r.status_code == 422 and "subtask_index 99" in r.json()["detail"]
+        r = await client.post("/v1/localize", json=request(IMAGE, subtask_index=1))
+        assert r.status_code == 200, r.text
