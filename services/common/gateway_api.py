@@ -8,7 +8,7 @@ the validated ``result`` plus ``raw``, ``backend``, ``model``, ``prompt_id``, ``
 
 from __future__ import annotations
 
-from typing import Any, Literal, TypeVar
+from typing import Annotated, Any, Literal, TypeVar
 
 from pydantic import BaseModel, Field, field_validator
 
@@ -16,7 +16,9 @@ from services.common.http import ServiceClient
 from services.common.schemas import Box, Matrix3, Matrix4, NpyB64, PngB64, Strict
 
 Axis = Literal[-1, 0, 1]
-HintValue = bool | int | float | str
+Int64 = Annotated[int, Field(ge=-(2**63), le=2**63 - 1)]
+HintValue = bool | Int64 | float | str
+"""A state hint's value; it is echoed in JSON answers, where integers beyond 64 bits do not go."""
 W_D_LEVELS = (0.0, 0.5, 1.0)
 NO_CACHE = {"Cache-Control": "no-cache"}
 """Request header: skip the cache lookup (the fresh answer is still stored)."""
