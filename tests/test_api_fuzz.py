@@ -12,10 +12,11 @@ from __future__ import annotations
 
 import collections
 import contextlib
-from collections.abc import Callable, Iterator
+from collections.abc import AsyncIterator, Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+import httpx
 import numpy as np
 import pytest
 import schemathesis
@@ -27,7 +28,13 @@ from schemathesis import GenerationMode
 from schemathesis.checks import CHECKS
 
 from services.common import codecs
+from services.common.gateway_api import GatewayClient
+from services.common.predictor_api import PredictorClient
+from services.common.sim_api import SimClient
 from services.common.geometry import intrinsics_from_fov, look_at
+from services.planner.app import create_app as create_planner_app
+from services.planner.base import Clients
+from services.planner.settings import PlannerSettings
 from services.predictor import checkpoint
 from services.predictor.app import create_app as create_predictor_app
 from services.predictor.settings import PredictorSettings
@@ -37,7 +44,8 @@ from services.vlm_gateway.app import create_app as create_gateway_app
 from tests.predictor.conftest import randomised
 from tests.vlm_gateway.conftest import png, scene_image
 
-EXAMPLES = 6  # per operation, generation mode and run: ~2 minutes for the four services
+EXAMPLES = {"sim": 6, "gateway": 6, "predictor": 6, "planner": 4}
+"""Cases per operation, generation mode and run: under 2 minutes for the four services."""
 W = H = 32
 Repair = Callable[[Any], None]
 
@@ -152,7 +160,7 @@ def _run(service: Service, client: TestClient, repaired: bool) -> None:
 
             @given(case=op.as_strategy(generation_mode=mode))
             @settings(
-                max_examples=EXAMPLES,
+                max_examples=EXAMPLES[service.name],
                 deadline=None,
                 database=None,
                 derandomize=True,
@@ -172,6 +180,8 @@ def _run(service: Service, client: TestClient, repaired: bool) -> None:
                     service.failures.append(f"{op.label} [{r.status_code}] {' | '.join(head)}")
                 if service.name == "sim":
                     _sweep_sim(client)
+                if service.name == "planner":
+                    _sweep_planner(client)
 
             with contextlib.suppress(Unsatisfiable):  # nothing to negate (no parameters)
                 fuzz()
@@ -182,6 +192,63 @@ def weights(tmp_path_factory: pytest.TempPathFactory) -> Path:
     path = tmp_path_factory.mktemp("fuzz") / "small.pt"
     checkpoint.save(path, randomised(), training={"steps": 0})
     return path
+
+
+SMALL = {"num_samples": 4, "horizon": 2, "image_size": 32}  # the served test model is 32×32
+_EPISODES: list[str] = []
+
+
+def _planner_app(weights: Path, runs: Path) -> FastAPI:
+    """The planner on in-process sim, gateway and predictor, their lifespans in its own."""
+    sim, gw = create_sim_app(SimSettings(max_envs=16)), create_gateway_app(redis_url=None)
+    pred = create_predictor_app(PredictorSettings(weights=weights))
+    clients = Clients(
+        sim=SimClient("http://sim", transport=httpx.ASGITransport(sim)),
+        gateway=GatewayClient("http://gateway", transport=httpx.ASGITransport(gw)),
+        predictor=PredictorClient("http://predictor", transport=httpx.ASGITransport(pred)),
+    )
+    app = create_planner_app(PlannerSettings(runs_dir=runs), clients)
+    own = app.router.lifespan_context
+
+    @contextlib.asynccontextmanager
+    async def lifespan(a: Any) -> AsyncIterator[None]:
+        async with contextlib.AsyncExitStack() as stack:
+            for dep in (sim, gw, pred):
+                await stack.enter_async_context(dep.router.lifespan_context(dep))
+            await stack.enter_async_context(own(a))
+            env = await clients.sim.create("push_button", seed=4)
+            goal = await clients.sim.goal(env.env_id)
+            app.state.fuzz_plan = {
+                "observation": env.observation.model_dump(mode="json"),
+                "task": goal.model_dump(mode="json"),
+                "method": "vlmpc",
+                "params": SMALL,
+            }
+            yield
+
+    app.router.lifespan_context = lifespan
+    return app
+
+
+def _repair_planner(case: Any, client: TestClient) -> None:
+    if "episode_id" in (case.path_parameters or {}):
+        body = {"task": "push_button", "method": "vlmpc-oracle", "seed": 1, "params": SMALL}
+        r = client.post("/episodes", json=body)
+        if r.status_code == 201:
+            case.path_parameters["episode_id"] = r.json()["id"]
+            _EPISODES.append(r.json()["id"])
+            if case.path.endswith("video.gif"):
+                client.post(f"/episodes/{r.json()['id']}/step")
+    if case.path == "/episodes" and case.method.upper() == "POST":
+        case.body = {"task": "push_button", "method": "vlmpc", "seed": 2, "params": SMALL}
+    if case.path == "/plan":
+        case.body = dict(client.app.state.fuzz_plan)  # type: ignore[attr-defined]
+
+
+def _sweep_planner(client: TestClient) -> None:
+    for r in client.get("/episodes").json():
+        client.delete(f"/episodes/{r['id']}")
+    _EPISODES.clear()
 
 
 def _services(weights: Path) -> Iterator[Service]:
@@ -198,9 +265,12 @@ def _services(weights: Path) -> Iterator[Service]:
     )
 
 
-@pytest.mark.parametrize("name", ["sim", "gateway", "predictor"])
-def test_schemathesis_finds_nothing(name: str, weights: Path) -> None:
-    service = next(s for s in _services(weights) if s.name == name)
+@pytest.mark.parametrize("name", ["sim", "gateway", "predictor", "planner"])
+def test_schemathesis_finds_nothing(name: str, weights: Path, tmp_path: Path) -> None:
+    if name == "planner":
+        service = Service("planner", _planner_app(weights, tmp_path / "runs"), _repair_planner)
+    else:
+        service = next(s for s in _services(weights) if s.name == name)
     with TestClient(service.app) as client:
         for repaired in (False, True):
             _run(service, client, repaired)
@@ -213,3 +283,23 @@ def test_schemathesis_finds_nothing(name: str, weights: Path) -> None:
     assert not [s for s in service.statuses if s >= 500], service.statuses
     assert not service.failures, "\n".join(service.failures[:20])
     assert accepted > 0  # the repaired run reached the handlers
+
+
+@pytest.mark.parametrize("name", ["sim", "gateway", "predictor", "planner"])
+def test_options_and_405_allow_the_documented_methods(name: str, tmp_path: Path) -> None:
+    apps = {
+        "sim": create_sim_app,
+        "gateway": lambda: create_gateway_app(redis_url=None),
+        "predictor": lambda: create_predictor_app(PredictorSettings(weights=tmp_path / "x.pt")),
+        "planner": lambda: create_planner_app(PlannerSettings(runs_dir=tmp_path)),
+    }
+    app = apps[name]()
+    client = TestClient(app)  # no lifespan: routing alone answers OPTIONS and 405
+    for template, item in app.openapi()["paths"].items():
+        path = template.replace("{env_id}", "e1").replace("{episode_id}", "p1")
+        want = ", ".join(sorted({m.upper() for m in item} | {"OPTIONS"}))
+        r = client.options(path)
+        assert r.status_code == 204 and r.headers["allow"] == want, (path, r.headers)
+        if "patch" not in item:
+            r = client.patch(path)
+            assert r.status_code == 405 and r.headers["allow"] == want, path

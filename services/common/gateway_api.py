@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal, TypeVar
 
-from pydantic import BaseModel, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from services.common.http import ServiceClient
 from services.common.schemas import Box, Matrix3, Matrix4, NpyB64, PngB64, Strict
@@ -26,8 +26,28 @@ NO_STORE = {"Cache-Control": "no-store"}
 """Request header: neither read nor write the cache."""
 
 
+def _given(field: str, kind: str) -> dict[str, Any]:
+    return {"required": [field], "properties": {field: {"type": kind}}}
+
+
+def _null(*fields: str) -> dict[str, Any]:
+    return {"properties": {f: {"type": "null"} for f in fields}}
+
+
+FIELD_DEPENDENCIES = [
+    # a camera is K and its pose together, or neither
+    {"anyOf": [_null("intrinsics", "world_T_cam"),
+               {"allOf": [_given("intrinsics", "array"), _given("world_T_cam", "array")]}]},
+    # depth is of an image: no depth without one (decompose takes an optional image)
+    {"anyOf": [_null("depth"), _given("image", "string")]},
+]  # fmt: skip
+"""The dependencies between request fields, as JSON Schema, so the OpenAPI document says them."""
+
+
 class GatewayRequest(Strict):
     """Fields common to every endpoint: the current observation `O_t` and the task input G ∨ L."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"allOf": FIELD_DEPENDENCIES})
 
     image: PngB64 = Field(description="current observation O_t, base64 PNG (RGB)")
     instruction: str = Field(default="", max_length=4000, description="language instruction L")
