@@ -29,9 +29,9 @@ from schemathesis.checks import CHECKS
 
 from services.common import codecs
 from services.common.gateway_api import GatewayClient
+from services.common.geometry import intrinsics_from_fov, look_at
 from services.common.predictor_api import PredictorClient
 from services.common.sim_api import SimClient
-from services.common.geometry import intrinsics_from_fov, look_at
 from services.planner.app import create_app as create_planner_app
 from services.planner.base import Clients
 from services.planner.settings import PlannerSettings
@@ -157,34 +157,41 @@ def _run(service: Service, client: TestClient, repaired: bool) -> None:
         if op.path in ("/metrics",):
             continue
         for mode in (GenerationMode.POSITIVE, GenerationMode.NEGATIVE):
-
-            @given(case=op.as_strategy(generation_mode=mode))
-            @settings(
-                max_examples=EXAMPLES[service.name],
-                deadline=None,
-                database=None,
-                derandomize=True,
-                suppress_health_check=list(HealthCheck),
-            )
-            def fuzz(case: Any) -> None:
-                if repaired and mode is GenerationMode.POSITIVE:
-                    service.repair(case, client)
-                r = _send(client, case)
-                service.statuses[r.status_code] += 1
-                if service.name == "sim" and r.status_code == 201 and case.path == "/envs":
-                    _SIM_ENVS.append(r.json()["env_id"])
-                try:
-                    case.validate_response(r, checks=checks)
-                except BaseException as e:  # noqa: BLE001 - collected, reported below
-                    head = [x for x in str(e).strip().splitlines() if x.strip()][:12]
-                    service.failures.append(f"{op.label} [{r.status_code}] {' | '.join(head)}")
-                if service.name == "sim":
-                    _sweep_sim(client)
-                if service.name == "planner":
-                    _sweep_planner(client)
-
             with contextlib.suppress(Unsatisfiable):  # nothing to negate (no parameters)
-                fuzz()
+                _fuzz(
+                    service, client, op, mode, checks, repaired and mode is GenerationMode.POSITIVE
+                )
+
+
+def _fuzz(
+    service: Service, client: TestClient, op: Any, mode: GenerationMode, checks: list, repair: bool
+) -> None:
+    @given(case=op.as_strategy(generation_mode=mode))
+    @settings(
+        max_examples=EXAMPLES[service.name],
+        deadline=None,
+        database=None,
+        derandomize=True,
+        suppress_health_check=list(HealthCheck),
+    )
+    def fuzz(case: Any) -> None:
+        if repair:
+            service.repair(case, client)
+        r = _send(client, case)
+        service.statuses[r.status_code] += 1
+        if service.name == "sim" and r.status_code == 201 and case.path == "/envs":
+            _SIM_ENVS.append(r.json()["env_id"])
+        try:
+            case.validate_response(r, checks=checks)
+        except BaseException as e:  # collected, reported by the test
+            head = [x for x in str(e).strip().splitlines() if x.strip()][:12]
+            service.failures.append(f"{op.label} [{r.status_code}] {' | '.join(head)}")
+        if service.name == "sim":
+            _sweep_sim(client)
+        if service.name == "planner":
+            _sweep_planner(client)
+
+    fuzz()
 
 
 @pytest.fixture(scope="module")

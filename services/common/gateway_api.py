@@ -34,7 +34,7 @@ def _null(*fields: str) -> dict[str, Any]:
     return {"properties": {f: {"type": "null"} for f in fields}}
 
 
-FIELD_DEPENDENCIES = [
+FIELD_DEPENDENCIES: list[Any] = [
     # a camera is K and its pose together, or neither
     {"anyOf": [_null("intrinsics", "world_T_cam"),
                {"allOf": [_given("intrinsics", "array"), _given("world_T_cam", "array")]}]},

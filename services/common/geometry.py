@@ -101,14 +101,18 @@ def check_camera(
         raise ValueError("intrinsics: focal lengths fx, fy must be positive")
     if not np.allclose(K[2], [0.0, 0.0, 1.0]) or K[1, 0] != 0:
         raise ValueError("intrinsics: the last row must be [0, 0, 1] and K[1][0] zero")
-    if width is not None and height is not None and not (
-        0 <= K[0, 2] <= width and 0 <= K[1, 2] <= height
+    if (
+        width is not None
+        and height is not None
+        and not (0 <= K[0, 2] <= width and 0 <= K[1, 2] <= height)
     ):
         raise ValueError(f"intrinsics: principal point outside the {width}×{height} image")
     if T.shape != (4, 4) or not np.isfinite(T).all():
         raise ValueError("world_T_cam must be a finite 4×4 matrix")
     R = T[:3, :3]
-    if not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0]) or not np.allclose(R @ R.T, np.eye(3), atol=1e-4):
+    if not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0]) or not np.allclose(
+        R @ R.T, np.eye(3), atol=1e-4
+    ):
         raise ValueError("world_T_cam must be rigid: orthonormal rotation, last row [0, 0, 0, 1]")
     if np.linalg.det(R) < 0:
         raise ValueError("world_T_cam: the rotation is a reflection (determinant -1)")

@@ -49,7 +49,11 @@ def _as_problem(response: dict[str, Any], status: int) -> dict[str, Any]:
     desc = response.get("description")
     if not desc or desc == "Validation Error":
         desc = TITLES.get(status, "Error")
-    return {**response, "description": desc, "content": {PROBLEM_MEDIA_TYPE: {"schema": PROBLEM_REF}}}
+    return {
+        **response,
+        "description": desc,
+        "content": {PROBLEM_MEDIA_TYPE: {"schema": PROBLEM_REF}},
+    }
 
 
 def declare_problems(spec: dict[str, Any]) -> dict[str, Any]:

@@ -7,6 +7,7 @@ refuses, frames of another size than the served model's, an instruction the gate
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections.abc import Awaitable, Callable
 from typing import Any
@@ -31,7 +32,9 @@ async def finite_hyperparameters(
     settings: PlannerSettings, planner: Planner, task: Any, clients: Clients
 ) -> None:
     """Every float setting finite (JSON's Infinity and 1e400 arrive as inf)."""
-    bad = [k for k, v in settings.model_dump().items() if isinstance(v, float) and not math.isfinite(v)]
+    bad = [
+        k for k, v in settings.model_dump().items() if isinstance(v, float) and not math.isfinite(v)
+    ]
     if bad:
         raise ValueError(f"params must be finite numbers: {', '.join(sorted(bad))}")
 
@@ -93,22 +96,23 @@ async def groundable_instruction(
             raise ValueError(f"instruction {task.instruction!r}: {e.detail}") from e
 
 
-CHECKS: list[Check] = [finite_hyperparameters, finite_samples, predictor_limits, groundable_instruction]
+CHECKS: list[Check] = [
+    finite_hyperparameters,
+    finite_samples,
+    predictor_limits,
+    groundable_instruction,
+]
 
 
 async def admit(
-    settings: PlannerSettings,
-    planner: Planner,
-    task: Any,
-    clients: Clients,
-    refused: Callable[[], Awaitable[None]] | None = None,
+    settings: PlannerSettings, planner: Planner, task: Any, clients: Clients, env_id: str
 ) -> None:
-    """Raise ValueError (a 422) for an episode that could never take a step, after ``refused``
-    (which frees what creation already holds, its sim environment)."""
+    """Raise ValueError (a 422) for an episode that could never take a step, after giving back
+    the sim environment its creation made."""
     try:
         for check in CHECKS:
             await check(settings, planner, task, clients)
     except ValueError:
-        if refused is not None:
-            await refused()
+        with contextlib.suppress(DependencyError):  # the sim evicts abandoned envs itself
+            await call("sim", clients.sim.delete(env_id))
         raise

@@ -150,7 +150,7 @@ class EpisodeStore:
             task = task.model_copy(update={"goal_image": None})
         if req.instruction:
             task = task.model_copy(update={"instruction": req.instruction})
-        await admit(settings, planner, task, clients, lambda: self._drop_env(clients, created.env_id))
+        await admit(settings, planner, task, clients, created.env_id)
         eid = uuid.uuid4().hex[:12]
         ep = Episode(
             id=eid,

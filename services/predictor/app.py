@@ -12,13 +12,13 @@ from anyio import to_thread
 from fastapi import APIRouter, Depends, FastAPI, Request, Response
 
 from services.common import codecs
+from services.common.openapi import problems
 from services.common.predictor_api import (
     ModelInfo,
     PredictJSONRequest,
     PredictJSONResponse,
     predict_spec,
 )
-from services.common.openapi import problems
 from services.common.problems import ProblemError
 from services.common.schemas import ACTION_DIM
 from services.common.service import create_service_app

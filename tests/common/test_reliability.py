@@ -76,7 +76,9 @@ def test_npz_header_is_checked_before_any_array_is_read() -> None:
     with pytest.raises(codecs.CodecError, match="expected shape"):
         codecs.decode_tensors(npz_bomb((4, 3, 6)), {"actions": (np.float32, (None, None, 7))})
     with pytest.raises(codecs.CodecError, match="expected dtype"):
-        codecs.decode_tensors(npz_bomb((2, 2, 7), "<f8"), {"actions": (np.float32, (None, None, 7))})
+        codecs.decode_tensors(
+            npz_bomb((2, 2, 7), "<f8"), {"actions": (np.float32, (None, None, 7))}
+        )
     with pytest.raises(codecs.CodecError, match="object arrays"):
         codecs.decode_tensors(npz_bomb((2,), "|O"))
     good = codecs.encode_tensors({"actions": np.ones((2, 3, 7), np.float32)})

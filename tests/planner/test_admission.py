@@ -123,5 +123,7 @@ async def test_plan_with_garbage_intrinsics_is_422(local_stack: LocalStack) -> N
         for K in ([[float("nan")] * 3] * 3, [[0.0] * 3] * 3):
             body = {"observation": {**obs, "intrinsics": K}, "task": env.task.model_dump(),
                     "method": "vlmpc-oracle", "env_id": env.env_id}  # fmt: skip
-            r = await c.post("/plan", content=json.dumps(body), headers={"content-type": "application/json"})
+            r = await c.post(
+                "/plan", content=json.dumps(body), headers={"content-type": "application/json"}
+            )
             assert r.status_code == 422 and "intrinsics" in r.json()["detail"], r.text
