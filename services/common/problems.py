@@ -7,15 +7,17 @@ from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import compile_path
 
-from services.common.codecs import CodecError
+from services.common.codecs import CodecError, PayloadTooLarge
 
 PROBLEM_MEDIA_TYPE = "application/problem+json"
+_FASTAPI_BODY_ERROR = "There was an error parsing the body"
 log = logging.getLogger(__name__)
 
-_TITLES = {
+TITLES = {
     400: "Bad request",
     404: "Not found",
     405: "Method not allowed",
@@ -46,7 +48,7 @@ class ProblemError(Exception):
         super().__init__(detail)
         self.status = status
         self.detail = detail
-        self.title = title or _TITLES.get(status, "Error")
+        self.title = title or TITLES.get(status, "Error")
         self.type = type_
         self.headers = headers
         self.extra = extra
@@ -63,7 +65,7 @@ def problem_response(
 ) -> JSONResponse:
     body: dict[str, Any] = {
         "type": type_,
-        "title": title or _TITLES.get(status, "Error"),
+        "title": title or TITLES.get(status, "Error"),
         "status": status,
         "detail": detail,
     }
@@ -81,6 +83,19 @@ def _clean_errors(errors: Any) -> list[dict[str, Any]]:
             {"loc": list(e.get("loc", ())), "msg": str(e.get("msg", "")), "type": e.get("type")}
         )
     return out
+
+
+_METHODS = {"get", "put", "post", "delete", "patch", "head", "options", "trace"}
+
+
+def allowed_methods(app: FastAPI, path: str) -> list[str]:
+    """Every method the OpenAPI document declares at this path (Starlette names only the methods
+    of the first route matching the path, not those of the resource)."""
+    methods = set()
+    for template, item in app.openapi().get("paths", {}).items():
+        if compile_path(template)[0].match(path):
+            methods |= {m.upper() for m in item if m in _METHODS}
+    return sorted(methods | {"OPTIONS"}) if methods else []
 
 
 def install_problem_handlers(app: FastAPI) -> None:
@@ -111,17 +126,24 @@ def install_problem_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(CodecError)
     async def _codec(request: Request, exc: CodecError) -> JSONResponse:
-        return problem_response(422, str(exc), instance=request.url.path)
+        status = 413 if isinstance(exc, PayloadTooLarge) else 422
+        return problem_response(status, str(exc), instance=request.url.path)
 
     @app.exception_handler(StarletteHTTPException)
-    async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+    async def _http(request: Request, exc: StarletteHTTPException) -> Response:
         detail = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
-        return problem_response(
-            exc.status_code,
-            detail,
-            instance=request.url.path,
-            headers=getattr(exc, "headers", None),
-        )
+        headers = getattr(exc, "headers", None)
+        if exc.status_code == 400 and detail == _FASTAPI_BODY_ERROR:
+            # FastAPI's answer to a body that is not UTF-8: the same 422 as any undecodable body
+            return problem_response(422, "the body is not UTF-8 JSON", instance=request.url.path)
+        if exc.status_code == 405:
+            allow = ", ".join(allowed_methods(app, request.url.path)) or (headers or {}).get(
+                "Allow", ""
+            )
+            if request.method == "OPTIONS":  # RFC 9110 §9.3.7: the methods of the resource
+                return Response(status_code=204, headers={"Allow": allow})
+            headers = {**(headers or {}), "Allow": allow}
+        return problem_response(exc.status_code, detail, instance=request.url.path, headers=headers)
 
     @app.exception_handler(Exception)
     async def _unhandled(request: Request, exc: Exception) -> JSONResponse:

@@ -12,6 +12,7 @@ from anyio import to_thread
 from fastapi import APIRouter, Depends, FastAPI, Request, Response
 
 from services.common import codecs
+from services.common.openapi import problems
 from services.common.predictor_api import (
     ModelInfo,
     PredictJSONRequest,
@@ -19,6 +20,7 @@ from services.common.predictor_api import (
     predict_spec,
 )
 from services.common.problems import ProblemError
+from services.common.schemas import ACTION_DIM
 from services.common.service import create_service_app
 from services.predictor.engine import Engine, RequestError
 from services.predictor.settings import PredictorSettings
@@ -79,10 +81,16 @@ def _decode_json(body: bytes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     "/predict",
     response_class=Response,
     responses={
-        200: {"content": {NPZ: {}, "application/json": {}}},
+        200: {
+            "content": {
+                NPZ: {"schema": {"type": "string", "format": "binary"}},
+                "application/json": {"schema": PredictJSONResponse.model_json_schema()},
+            }
+        },
         413: {"description": "N×T beyond PREDICTOR_MAX_FRAMES"},
         415: {"description": "body neither application/x-npz nor application/json"},
         422: {"description": "bad shapes, dtypes, NaN/inf, undecodable body"},
+        503: {"description": "the model is not loaded, or the predictor is busy"},
     },
     openapi_extra={
         "requestBody": {
@@ -100,7 +108,8 @@ async def predict(request: Request, engine: EngineDep) -> Response:
     body = await request.body()
     if ctype == NPZ:
         h, w = engine.image_size
-        arrays = codecs.decode_tensors(body, predict_spec())
+        most = (2 * h * w * 3) + (2 + engine.max_frames) * ACTION_DIM * 4
+        arrays = codecs.decode_tensors(body, predict_spec(), max_bytes=most)
         frames, past, actions = arrays["frames"], arrays["past_actions"], arrays["actions"]
         if frames.shape[1:3] != (h, w):
             raise ProblemError(422, f"frames: expected 2×{h}×{w}×3, got {frames.shape}")
@@ -121,7 +130,7 @@ async def predict(request: Request, engine: EngineDep) -> Response:
     raise ProblemError(415, f"content-type must be {NPZ} or application/json, got {ctype!r}")
 
 
-@router.get("/model")
+@router.get("/model", responses=problems(503))
 async def model(engine: EngineDep) -> ModelInfo:
     """The served model: architecture, parameters, resolution, checkpoint hash, metrics."""
     return ModelInfo(**engine.info())

@@ -8,8 +8,9 @@ import numpy as np
 from fastapi import APIRouter, Depends, Query, Request, Response
 
 from services.common import codecs
+from services.common.openapi import problems
 from services.common.problems import ProblemError
-from services.common.schemas import Observation, TaskSpec
+from services.common.schemas import ACTION_DIM, Observation, TaskSpec
 from services.common.sim_api import (
     MAX_SIDE_PX,
     ActionLimits,
@@ -32,7 +33,8 @@ from services.sim.tasks import TASKS
 from services.sim.world import TIME_STEP_S
 
 router = APIRouter(tags=["sim"])
-NPZ: dict[str, Any] = {"content": {codecs.NPZ_MEDIA_TYPE: {}}}
+BINARY: dict[str, Any] = {"schema": {"type": "string", "format": "binary"}}
+NPZ: dict[str, Any] = {"content": {codecs.NPZ_MEDIA_TYPE: BINARY}}
 
 
 def get_store(request: Request) -> EnvStore:
@@ -92,7 +94,7 @@ async def list_tasks(settings: SettingsDep) -> TasksResponse:
     return TasksResponse(tasks=infos, limits=action_limits(settings))
 
 
-@router.post("/envs", status_code=201)
+@router.post("/envs", status_code=201, responses=problems(429))
 async def create_env(
     req: CreateEnvRequest, store: StoreDep, settings: SettingsDep, response: Response
 ) -> EnvCreated:
@@ -171,11 +173,12 @@ async def step_env(
 Side = Annotated[int | None, Query(ge=8, le=MAX_SIDE_PX)]
 
 
-def size_of(width: int | None, height: int | None) -> tuple[int, int] | None:
-    """An explicit image size, or None for the env's own (both or neither must be given)."""
-    if (width is None) != (height is None):
-        raise ProblemError(422, "give both width and height, or neither")
-    return None if width is None or height is None else (width, height)
+def size_of(env: SimEnv, width: int | None, height: int | None) -> tuple[int, int] | None:
+    """An explicit image size, or None for the env's own; a side not given is the env's."""
+    if width is None and height is None:
+        return None
+    w, h = env.image_size
+    return (width or w, height or h)
 
 
 @router.get("/envs/{env_id}/observation")
@@ -183,8 +186,9 @@ async def get_observation(
     env_id: str, store: StoreDep, width: Side = None, height: Side = None
 ) -> Observation:
     """The current camera observation and proprioception (optionally at another image size)."""
-    size = size_of(width, height)
-    out: Observation = await run(store, env_id, lambda env: env.observe(size))
+    out: Observation = await run(
+        store, env_id, lambda env: env.observe(size_of(env, width, height))
+    )
     return out
 
 
@@ -193,10 +197,9 @@ async def get_goal(
     env_id: str, store: StoreDep, width: Side = None, height: Side = None
 ) -> TaskSpec:
     """The task spec: instruction and goal image (the scene rendered in a goal configuration)."""
-    size = size_of(width, height)
 
     def goal(env: SimEnv) -> TaskSpec:
-        png = codecs.encode_png(env.goal_image(size))
+        png = codecs.encode_png(env.goal_image(size_of(env, width, height)))
         return TaskSpec(task=env.task_name, instruction=env.instruction, goal_image=png)
 
     out: TaskSpec = await run(store, env_id, goal)
@@ -225,7 +228,12 @@ async def restore_env(env_id: str, req: RestoreRequest, store: StoreDep) -> Obse
     return out
 
 
-@router.post("/envs/{env_id}/rollout", response_class=Response, responses={200: NPZ})
+@router.post(
+    "/envs/{env_id}/rollout",
+    response_class=Response,
+    responses={200: NPZ, **problems(415)},
+    openapi_extra={"requestBody": {"content": {codecs.NPZ_MEDIA_TYPE: BINARY}, "required": True}},
+)
 async def rollout_env(
     env_id: str,
     request: Request,
@@ -245,7 +253,8 @@ async def rollout_env(
     if store.get_or_none(env_id) is None:
         raise ProblemError(404, f"no environment {env_id!r} (never created, or deleted)")
     spec = {"actions": (np.float32, (None, None, 7))}
-    actions = codecs.decode_tensors(await request.body(), spec)["actions"]
+    most = settings.max_rollout_frames * ACTION_DIM * 4
+    actions = codecs.decode_tensors(await request.body(), spec, max_bytes=most)["actions"]
     n, t = actions.shape[:2]
     if n * t == 0 or n * t > settings.max_rollout_frames:
         raise ProblemError(
