@@ -5,17 +5,37 @@ PYTHON ?= python3.11
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
+LOCKS  := requirements
+UV     ?= $(BIN)/uv
+# where pip finds torch 2.13.0+cpu when its own configuration does not (e.g. the PyTorch CPU index)
+TORCH_INDEX_URL ?=
+PIP_TORCH := $(if $(TORCH_INDEX_URL),--extra-index-url $(TORCH_INDEX_URL))
 
-.PHONY: venv demo test lint stack eval compose-check clean
+.PHONY: venv lock demo test lint stack eval compose-check clean
 
-$(STAMP): pyproject.toml
+# the versions of the lock, hash-checked; then the project itself, without resolving anything
+$(STAMP): pyproject.toml $(LOCKS)/dev.txt
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "need $(PYTHON) on PATH (set PYTHON=...)"; exit 1; }
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -e '.[dev]'
+	$(BIN)/python -m pip install -q --require-hashes --no-deps $(PIP_TORCH) -r $(LOCKS)/dev.txt
+	$(BIN)/python -m pip install -q --no-deps --no-build-isolation -e .
 	@touch $(STAMP)
 
 venv: $(STAMP)
+
+## regenerate the locks (Linux x86_64, Python 3.11, torch CPU) from pyproject.toml: dev.txt for
+## the venv, then one per image, each a subset of dev.txt (same versions)
+UV_COMPILE = $(UV) pip compile -q pyproject.toml $(LOCKS)/build.in --generate-hashes --python-version 3.11 \
+	--python-platform x86_64-manylinux_2_28 --custom-compile-command "make lock" \
+	--find-links $(TORCH_FIND_LINKS) -c $(LOCKS)/torch-cpu.in
+# a page or folder that lists the torch 2.13.0+cpu wheel: pip's own find-links where set
+TORCH_FIND_LINKS ?= $(or $(PIP_FIND_LINKS),https://download.pytorch.org/whl/torch/)
+lock: $(STAMP)
+	$(UV_COMPILE) --extra dev -o $(LOCKS)/dev.txt
+	$(UV_COMPILE) -c $(LOCKS)/dev.txt -o $(LOCKS)/gateway.txt
+	$(UV_COMPILE) -c $(LOCKS)/dev.txt --extra sim -o $(LOCKS)/sim.txt
+	$(UV_COMPILE) -c $(LOCKS)/dev.txt --extra predictor --extra planner -o $(LOCKS)/torch.txt
 
 ## the main job: start the stack (local VLM backend, in-process cache without Redis) and run it
 demo: $(STAMP)

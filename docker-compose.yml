@@ -1,5 +1,6 @@
 # Redis + the four VLMPC services. `docker compose up` then REST on 127.0.0.1:8000-8003.
-# Keys for remote VLMs (OPENAI_API_KEY, DINOX_API_TOKEN) are read from the caller's environment.
+# Keys for remote VLMs (OPENAI_API_KEY, DINOX_API_TOKEN) are read from the caller's environment, and
+# so is TORCH_INDEX_URL (where the torch builds find torch 2.13.0+cpu). Kubernetes: deploy/k8s/.
 
 x-service: &service
   restart: unless-stopped
@@ -8,6 +9,14 @@ x-service: &service
     GATEWAY_URL: http://vlm_gateway:8001
     PREDICTOR_URL: http://predictor:8002
     SIM_URL: http://sim:8003
+
+# predictor and planner: two targets of one Dockerfile, whose shared stage holds torch; both get
+# the same TORCH_INDEX_URL, so that stage (and its ~700 MB layer) is built and stored once
+x-torch-build: &torch-build
+  context: .
+  dockerfile: services/torch.Dockerfile
+  args:
+    TORCH_INDEX_URL: ${TORCH_INDEX_URL:-https://download.pytorch.org/whl/cpu}
 
 services:
   redis:
@@ -54,7 +63,7 @@ services:
 
   predictor:
     <<: *service
-    build: { context: ., dockerfile: services/predictor/Dockerfile }
+    build: { <<: *torch-build, target: predictor }
     ports: ["8002:8002"]
     environment:
       <<: *urls
@@ -69,7 +78,7 @@ services:
 
   planner:
     <<: *service
-    build: { context: ., dockerfile: services/planner/Dockerfile }
+    build: { <<: *torch-build, target: planner }
     ports: ["8000:8000"]
     environment:
       <<: *urls

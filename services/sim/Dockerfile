@@ -1,16 +1,18 @@
 # sim service. Build from the repository root: docker build -f services/sim/Dockerfile .
 FROM python:3.11-slim
 
-ARG TORCH_INDEX_URL=https://download.pytorch.org/whl/cpu
 ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 PIP_DISABLE_PIP_VERSION_CHECK=1
 
 RUN apt-get update && apt-get install -y --no-install-recommends libgl1 libglib2.0-0 curl \
     && rm -rf /var/lib/apt/lists/*
 RUN useradd --create-home --uid 10001 app
 WORKDIR /app
+# the locked versions (make lock), hash-checked, before the sources: a code change reuses this layer
+COPY requirements/sim.txt requirements/
+RUN pip install --no-cache-dir --require-hashes --no-deps -r requirements/sim.txt
 COPY pyproject.toml README.md ./
 COPY services ./services
-RUN pip install --no-cache-dir ".[sim]"
+RUN pip install --no-cache-dir --no-deps --no-build-isolation .
 
 USER app
 ENV SIM_HOST=0.0.0.0
