@@ -119,7 +119,7 @@ def test_claims_are_checked_only_with_resolved_differences() -> None:
         b.add(r)
     assert not resolved(a, b)  # 100 [84-100] vs 70 [48-85]: the intervals overlap at 84-85
     # only seeds both methods ran are compared
-    more = rows + [_result("put_in_bowl", "vlmpc", 99, False, 10.0, "goal")]
+    more = [*rows, _result("put_in_bowl", "vlmpc", 99, False, 10.0, "goal")]
     assert "(n=20)" in "\n".join(ablation_findings(more))
 
 

@@ -17,7 +17,14 @@ from services.planner.vlmpc import (
 
 
 def test_every_ablation_is_a_registered_planner_with_its_variant() -> None:
-    assert set(VARIANTS) == {"vlmpc", "vlmpc-prior", "vlmpc-rs", "vlmpc-pd", "vlmpc-vs", "vlmpc-oracle"}
+    assert set(VARIANTS) == {
+        "vlmpc",
+        "vlmpc-prior",
+        "vlmpc-rs",
+        "vlmpc-pd",
+        "vlmpc-vs",
+        "vlmpc-oracle",
+    }
     assert set(VARIANTS) <= set(PLANNERS)
     for name, variant in VARIANTS.items():
         p = make_planner(name, PlannerSettings())
