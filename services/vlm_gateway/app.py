@@ -24,8 +24,9 @@ from services.common.gateway_api import (
 from services.common.schemas import Problem
 from services.common.service import create_service_app
 from services.common.settings import ServiceURLs
-from services.vlm_gateway.cache import LRUStore, RedisStore, Store, TieredStore
+from services.vlm_gateway.cache import LRUStore, Store
 from services.vlm_gateway.gateway import Gateway
+from services.vlm_gateway.redis_tier import RedisStore, TieredStore
 from services.vlm_gateway.settings import GatewaySettings
 
 DESCRIPTION = (
@@ -102,15 +103,23 @@ def create_app(settings: GatewaySettings | None = None, redis_url: str | None = 
         if store is None:
             return "not started"
         reason = await store.ping()
-        # the check's name says which cache serves; Redis down is degraded, still ready
-        cache.__name__ = f"cache_{store.kind}" + ("_unreachable_degraded" if reason else "")
+        # the check's name says which cache serves; Redis down or bypassed (after a failure,
+        # for the cool-down) is degraded, still ready: the in-process tier answers
+        state = f"_{reason.split(':', 1)[0]}_degraded" if reason else ""
+        cache.__name__ = f"cache_{store.kind}{state}"
         return None
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         store: Store
         if url:
-            shared = RedisStore(url, settings.redis_timeout_s, on_error=lambda op: errors(op))
+            shared = RedisStore(
+                url,
+                settings.redis_timeout_s,
+                on_error=lambda op: errors(op),
+                cooldown_s=settings.redis_cooldown_s,
+                on_bypass=lambda op: bypassed(op),
+            )
             l1 = settings.cache_l1_entries
             store = TieredStore(shared, l1) if l1 else shared
         else:
@@ -125,6 +134,9 @@ def create_app(settings: GatewaySettings | None = None, redis_url: str | None = 
 
     def errors(op: str) -> None:
         app.state.gateway.metrics.cache_errors.labels(op).inc()
+
+    def bypassed(op: str) -> None:
+        app.state.gateway.metrics.cache_bypassed.labels(op).inc()
 
     app = create_service_app(
         "vlm_gateway",

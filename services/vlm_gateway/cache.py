@@ -2,8 +2,8 @@
 
 The key is a sha256 over everything that can change an answer (see :func:`cache_key`), so the
 same frame with another instruction, prompt version or model never collides, and a base64 text
-difference that decodes to the same pixels still hits. When Redis fails the gateway keeps
-answering, uncached, and counts the errors.
+difference that decodes to the same pixels still hits. The Redis tier (with its own breaker
+for a stalled Redis) lives in :mod:`redis_tier`.
 """
 
 from __future__ import annotations
@@ -15,9 +15,6 @@ import time
 from collections import OrderedDict
 from collections.abc import Awaitable, Callable, Iterable
 from typing import Protocol
-
-import redis.asyncio as aioredis
-from redis.exceptions import RedisError
 
 log = logging.getLogger(__name__)
 
@@ -93,128 +90,6 @@ class LRUStore:
 
     async def aclose(self) -> None:
         self._data.clear()
-
-
-class RedisStore:
-    """Redis with short socket timeouts: a dead Redis costs milliseconds, not a hang."""
-
-    kind = "redis"
-
-    def __init__(
-        self,
-        url: str,
-        timeout_s: float = 0.25,
-        on_error: Callable[[str], None] | None = None,
-    ) -> None:
-        self._redis = aioredis.Redis.from_url(
-            url,
-            socket_timeout=timeout_s,
-            socket_connect_timeout=timeout_s,
-            retry_on_timeout=False,
-        )
-        self._on_error = on_error or (lambda op: None)
-
-    def _failed(self, op: str, e: Exception) -> None:
-        log.warning("redis %s failed; serving uncached", op, extra={"why": type(e).__name__})
-        self._on_error(op)
-
-    async def get(self, key: str) -> bytes | None:
-        return (await self.get_with_ttl(key))[0]
-
-    async def get_with_ttl(self, key: str) -> tuple[bytes | None, float]:
-        """(value, seconds it has left), in one round trip."""
-        try:
-            async with self._redis.pipeline(transaction=False) as pipe:
-                pipe.get(key)
-                pipe.pttl(key)
-                value, ttl_ms = await pipe.execute()
-        except (RedisError, OSError) as e:
-            self._failed("get", e)
-            return None, 0.0
-        if not isinstance(value, bytes):
-            return None, 0.0
-        return value, max(0.0, float(ttl_ms) / 1000.0)
-
-    async def set(self, key: str, value: bytes, ttl_s: float) -> None:
-        try:
-            await self._redis.set(key, value, px=max(1, int(ttl_s * 1000)))
-        except (RedisError, OSError) as e:
-            self._failed("set", e)
-
-    async def ping(self) -> str | None:
-        try:
-            await self._redis.ping()
-        except (RedisError, OSError) as e:
-            return f"redis unreachable ({type(e).__name__}); serving uncached"
-        return None
-
-    async def try_lock(self, key: str, lease_s: float) -> bool | None:
-        try:
-            got = await self._redis.set(
-                f"{key}:lock", b"1", nx=True, px=max(1, int(lease_s * 1000))
-            )
-        except (RedisError, OSError) as e:
-            self._failed("lock", e)
-            return None
-        return bool(got)
-
-    async def unlock(self, key: str) -> None:
-        try:
-            await self._redis.delete(f"{key}:lock")
-        except (RedisError, OSError) as e:
-            self._failed("unlock", e)
-
-    async def has_lock(self, key: str) -> bool:
-        try:
-            return bool(await self._redis.exists(f"{key}:lock"))
-        except (RedisError, OSError) as e:
-            self._failed("lock", e)
-            return False
-
-    async def aclose(self) -> None:
-        await self._redis.aclose()
-
-
-class TieredStore:
-    """Redis behind a small in-process LRU: a replica's repeated hits skip the round trip.
-
-    Entries copied from Redis keep the expiry Redis gives them, so TTLs hold; locks, pings and
-    writes go to Redis (writes to both)."""
-
-    kind = "redis"
-
-    def __init__(self, redis_store: RedisStore, l1_entries: int = 1024) -> None:
-        self.l1 = LRUStore(l1_entries)
-        self.l2 = redis_store
-
-    async def get(self, key: str) -> bytes | None:
-        value = await self.l1.get(key)
-        if value is not None:
-            return value
-        value, ttl_s = await self.l2.get_with_ttl(key)
-        if value is not None and ttl_s > 0:
-            await self.l1.set(key, value, ttl_s)
-        return value
-
-    async def set(self, key: str, value: bytes, ttl_s: float) -> None:
-        await self.l1.set(key, value, ttl_s)
-        await self.l2.set(key, value, ttl_s)
-
-    async def ping(self) -> str | None:
-        return await self.l2.ping()
-
-    async def try_lock(self, key: str, lease_s: float) -> bool | None:
-        return await self.l2.try_lock(key, lease_s)
-
-    async def unlock(self, key: str) -> None:
-        await self.l2.unlock(key)
-
-    async def has_lock(self, key: str) -> bool:
-        return await self.l2.has_lock(key)
-
-    async def aclose(self) -> None:
-        await self.l1.aclose()
-        await self.l2.aclose()
 
 
 class SingleFlightCache:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -38,7 +39,10 @@ class GatewayMetrics:
         self.hits = m.counter("gateway_cache_hits", "answers served from the cache", ["endpoint"])
         self.misses = m.counter("gateway_cache_misses", "answers computed", ["endpoint"])
         self.cache_errors = m.counter(
-            "gateway_cache_errors", "Redis failures (served uncached)", ["op"]
+            "gateway_cache_errors", "Redis failures (each starts a bypass)", ["op"]
+        )
+        self.cache_bypassed = m.counter(
+            "gateway_cache_bypassed", "Redis operations skipped during a bypass", ["op"]
         )
         self.upstream_calls = m.counter(
             "gateway_upstream_calls", "HTTP calls to upstream APIs", ["backend", "outcome"]
@@ -143,7 +147,9 @@ class Gateway:
             value, hit = await self.cache.get_or_compute(key, compute, read=read, write=write)
         except UpstreamError as e:
             self.metrics.errors.labels(endpoint, e.kind).inc()
-            headers = {"Retry-After": f"{e.retry_after_s:.0f}"} if e.retry_after_s else None
+            wait = e.retry_after_s
+            retry = wait is not None and e.status == 503
+            headers = {"Retry-After": str(max(1, math.ceil(wait or 0)))} if retry else None
             raise ProblemError(
                 e.status, e.detail, type_=f"urn:vlmgw:upstream:{e.kind}", headers=headers
             ) from e

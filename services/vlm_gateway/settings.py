@@ -6,16 +6,19 @@ API keys are never settings: each backend names the environment variable it read
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, field_validator
 from pydantic_settings import SettingsConfigDict
 
 from services.common.settings import ServiceSettings
+from services.vlm_gateway.hosts import HOSTS, Host
 from services.vlm_gateway.scene import DEFAULT_VOCABULARY
 
 QwenFormat = Literal["qwen_vl", "qwen2_vl", "qwen2_5_vl", "qwen3_vl"]
+ImageDetail = Literal["low", "high", "auto"]
 
 
 class GatewaySettings(ServiceSettings):
@@ -46,6 +49,9 @@ class GatewaySettings(ServiceSettings):
         default=1024, ge=0, description="in-process LRU in front of Redis (0: none)"
     )
     redis_timeout_s: float = Field(default=0.25, gt=0)
+    redis_cooldown_s: float = Field(
+        default=5.0, gt=0, description="after a Redis failure, skip it this long (then one trial)"
+    )
 
     # input limits (413 beyond the size limits, 422 for what does not decode or is too long)
     max_image_bytes: int = Field(default=8 * 1024 * 1024, ge=1024)
@@ -62,22 +68,34 @@ class GatewaySettings(ServiceSettings):
     breaker_threshold: int = Field(default=5, ge=1)
     breaker_reset_s: float = Field(default=30.0, gt=0)
 
-    # OpenAI-compatible chat completions (GPT-4V/4o, or any model behind vLLM)
-    openai_base_url: str = "https://api.openai.com/v1"
-    openai_model: str = "gpt-4o"
-    openai_key_env: str = "OPENAI_API_KEY"
+    # OpenAI-compatible chat completions: a host preset (hosts.py), each value overridable
+    openai_host: str = Field(default="openai", description="preset of hosts.HOSTS")
+    openai_base_url: str | None = None
+    openai_model: str | None = None
+    openai_key_env: str | None = Field(default=None, description="empty: the server needs none")
     openai_structured_output: bool = True
-    openai_image_detail: Literal["low", "high", "auto"] = "auto"
+    openai_image_detail: ImageDetail | None = Field(
+        default=None, description="None: the preset's (only OpenAI's host sends one)"
+    )
+    openai_reasoning: bool | None = Field(
+        default=None, description="reasoning-model rules; None: decided by the model's family"
+    )
+    reasoning_effort: Literal["minimal", "low", "medium", "high"] | None = None
     temperature: float = Field(default=0.0, ge=0, le=2)
     max_tokens: int = Field(default=512, ge=16)
+    max_completion_tokens: int = Field(
+        default=4096, ge=16, description="reasoning models: the budget includes reasoning tokens"
+    )
 
-    # Qwen-VL behind an OpenAI-compatible server (vLLM); the key is optional there
-    qwen_base_url: str = "http://127.0.0.1:8010/v1"
-    qwen_model: str = "Qwen/Qwen2.5-VL-7B-Instruct"
-    qwen_key_env: str = Field(default="", description="empty: the server needs no key")
+    # Qwen-VL behind an OpenAI-compatible server: a host preset, each value overridable
+    qwen_host: str = Field(default="vllm", description="preset of hosts.HOSTS")
+    qwen_base_url: str | None = None
+    qwen_model: str | None = None
+    qwen_key_env: str | None = None
+    qwen_image_detail: ImageDetail | None = None
     qwen_format: QwenFormat = "qwen2_5_vl"
-    qwen_min_pixels: int = Field(default=4 * 28 * 28, ge=28 * 28)
-    qwen_max_pixels: int = Field(default=16384 * 28 * 28, ge=28 * 28)
+    qwen_min_pixels: int | None = Field(default=None, ge=28 * 28)
+    qwen_max_pixels: int | None = Field(default=None, ge=28 * 28)
 
     # DINO-X cloud detection API
     dinox_base_url: str = "https://api.deepdataspace.com"
@@ -86,6 +104,23 @@ class GatewaySettings(ServiceSettings):
     dinox_poll_s: float = Field(default=0.5, gt=0)
     dinox_deadline_s: float = Field(default=60.0, gt=0)
     dinox_iou_threshold: float = Field(default=0.8, ge=0, le=1)
+    dinox_max_side: int = Field(
+        default=1536, ge=64, description="longer sides are downscaled first, as the DINO-X SDK does"
+    )
+
+    @field_validator("openai_host", "qwen_host")
+    @classmethod
+    def _known_host(cls, v: str) -> str:
+        if v not in HOSTS:
+            raise ValueError(f"unknown host preset {v!r}; presets: {', '.join(sorted(HOSTS))}")
+        return v
+
+    def upstream_host(self, backend: str) -> Host:
+        """The preset of ``backend`` ("openai" or "qwen") with the values set by hand over it."""
+        preset = HOSTS[getattr(self, f"{backend}_host")]
+        fields = ("base_url", "key_env", "model", "image_detail", "min_pixels", "max_pixels")
+        given = {f: getattr(self, f"{backend}_{f}", None) for f in fields}
+        return replace(preset, **{f: v for f, v in given.items() if v is not None})
 
     def backend_for(self, endpoint: str) -> str:
         chosen: str | None = getattr(self, f"{endpoint}_backend", None)

@@ -206,11 +206,12 @@ async def test_redis_killed_mid_run_keeps_answering(fake: tuple[FakeOpenAI, str]
         assert r.status_code == 200 and r.json()["cache"] == "miss" and f.calls == 2
         r = await client.post("/v1/direction", json=request(OTHER))  # degraded to in-process
         assert r.status_code == 200 and r.json()["cache"] == "hit" and f.calls == 2
-        assert metric(app, "gateway_cache_errors_total", op="get") >= 1
-        assert metric(app, "gateway_cache_errors_total", op="set") >= 1
+        # the first failure starts a bypass: the rest never wait on the dead Redis
+        assert metric(app, "gateway_cache_errors_total", op="get") == 1
+        assert metric(app, "gateway_cache_bypassed_total", op="set") >= 1
         ready = await client.get("/readyz")
         assert ready.status_code == 200
-        assert ready.json()["checks"] == {"cache_redis_unreachable_degraded": "ok"}
+        assert ready.json()["checks"] == {"cache_redis_bypassed_degraded": "ok"}
 
 
 async def test_in_process_cache_and_typed_client(image_b64: str) -> None:

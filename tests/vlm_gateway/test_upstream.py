@@ -155,7 +155,8 @@ async def test_quota_and_client_errors_are_not_retried(fake: tuple[FakeOpenAI, s
         r = await client.post(
             "/v1/direction", json=request(IMAGE, instruction="push the red button")
         )
-        assert r.status_code == 502 and "(400)" in r.json()["detail"] and f.calls == 2
+        detail = r.json()["detail"]
+        assert r.status_code == 502 and "(400 invalid_image): bad image" in detail and f.calls == 2
         assert metric(app, "gateway_errors_total", endpoint="direction", kind="quota") == 1
 
 

@@ -18,6 +18,7 @@ from pydantic import BaseModel
 from services.common.gateway_api import GatewayRequest
 from services.common.geometry import Camera
 from services.common.schemas import Box
+from services.vlm_gateway.reliability import UpstreamError
 
 
 @dataclass
@@ -101,6 +102,35 @@ def finite_numbers(values: Any, n: int = 4) -> list[float] | None:
     except (TypeError, ValueError):
         return None
     return out if all(math.isfinite(v) for v in out) else None
+
+
+BOX_SLACK_PX = 1.0
+"""Edge-vs-pixel-centre conventions differ by up to a pixel; beyond that a box is wrong."""
+
+
+def box_in_image(
+    xyxy: tuple[float, float, float, float],
+    size: tuple[int, int],
+    label: str,
+    score: float,
+    where: str,
+) -> Box:
+    """An upstream box in pixels, or a 502 when it lies outside the image (never clipped to fit:
+    a box off the frame means a wrong coordinate convention, not a nearly right answer)."""
+    w, h = size
+    x1, x2 = sorted(xyxy[0::2])
+    y1, y2 = sorted(xyxy[1::2])
+    s = BOX_SLACK_PX
+    if x1 < -s or y1 < -s or x2 > w + s or y2 > h + s:
+        coords = ", ".join(f"{v:.1f}" for v in (x1, y1, x2, y2))
+        raise UpstreamError(
+            "bad_output",
+            f"{where}: box of {label!r} [{coords}] lies outside the {w}x{h} image",
+        )
+    return Box(
+        x1=min(max(x1, 0.0), w), y1=min(max(y1, 0.0), h),
+        x2=min(max(x2, 0.0), w), y2=min(max(y2, 0.0), h), label=label, score=score,
+    )  # fmt: skip
 
 
 BackendFactory = Callable[[Any], Backend]

@@ -1,7 +1,9 @@
 """``dinox``: the DINO-X cloud detection API — submit a task, poll its status with a deadline.
 
 ``POST /v2/task/dinox/detection`` (header ``Token``) → ``task_uuid``; ``GET
-/v2/task_status/{uuid}`` until ``success`` or ``failed``; boxes in absolute pixels.
+/v2/task_status/{uuid}`` until ``success`` or ``failed``; boxes in absolute pixels of the sent
+image. As the official SDK does, an image whose longer side exceeds ``dinox_max_side`` (1536 px)
+is downscaled before upload; its boxes are mapped back to the caller's pixels here.
 """
 
 from __future__ import annotations
@@ -11,16 +13,19 @@ import os
 import time
 from typing import Any
 
+import cv2
 import httpx
+import numpy as np
 import orjson
 
+from services.common.codecs import encode_png_bytes
 from services.common.http import make_client
-from services.common.schemas import Box
 from services.vlm_gateway.backends.base import (
     Answer,
     Detected,
     Located,
     Prepared,
+    box_in_image,
     finite_numbers,
     register,
 )
@@ -35,6 +40,17 @@ from services.vlm_gateway.reliability import (
     classify_response,
 )
 from services.vlm_gateway.settings import GatewaySettings
+
+
+def upload_image(image: np.ndarray, png: bytes, max_side: int) -> tuple[bytes, float, float]:
+    """(PNG to send, x and y factors from its pixels back to the caller's)."""
+    h, w = image.shape[:2]
+    if max(w, h) <= max_side:
+        return png, 1.0, 1.0
+    scale = max_side / max(w, h)
+    sw, sh = max(1, round(w * scale)), max(1, round(h * scale))
+    small = cv2.resize(image, (sw, sh), interpolation=cv2.INTER_AREA)
+    return encode_png_bytes(small), w / sw, h / sh
 
 
 def _data(body: Any) -> dict[str, Any]:
@@ -61,7 +77,10 @@ class DinoXBackend:
 
     def fingerprint(self, endpoint: str) -> str:
         s = self.settings
-        return f"dinox|{s.dinox_base_url}|{self.model}|iou={s.dinox_iou_threshold}"
+        return (
+            f"dinox|{s.dinox_base_url}|{self.model}|iou={s.dinox_iou_threshold}"
+            f"|max_side={s.dinox_max_side}"
+        )
 
     async def _request(
         self, method: str, url: str, headers: dict[str, str], **kw: Any
@@ -93,11 +112,12 @@ class DinoXBackend:
         key = os.environ.get(self.settings.dinox_key_env)
         if not key:
             raise MissingKeyError(self.settings.dinox_key_env, self.name)
-        assert p.image_png is not None
+        assert p.image is not None and p.image_png is not None
+        png, fx, fy = upload_image(p.image, p.image_png, self.settings.dinox_max_side)
         headers = {"Token": key}
         body = {
             "model": self.model,
-            "image": data_url(p.image_png),
+            "image": data_url(png),
             "prompt": {"type": "text", "text": ".".join(phrases)},
             "targets": ["bbox"],
             "bbox_threshold": threshold,
@@ -122,7 +142,6 @@ class DinoXBackend:
                     504,
                 )
             await asyncio.sleep(self.settings.dinox_poll_s)
-        w, h = p.size
         found: dict[str, list[Detected]] = {ph: [] for ph in phrases}
         result = status.get("result")
         objects = result.get("objects") if isinstance(result, dict) else None
@@ -136,14 +155,8 @@ class DinoXBackend:
             if ph is None or bbox is None or score < threshold:
                 continue
             x1, y1, x2, y2 = bbox
-            box = Box(
-                x1=min(max(x1, 0), w),
-                y1=min(max(y1, 0), h),
-                x2=min(max(x2, 0), w),
-                y2=min(max(y2, 0), h),
-                label=ph,
-                score=min(1.0, max(0.0, score)),
-            )
+            xyxy = (x1 * fx, y1 * fy, x2 * fx, y2 * fy)
+            box = box_in_image(xyxy, p.size, ph, min(1.0, max(0.0, score)), self.name)
             found[ph].append(Detected(box))
         return Located(found, orjson.dumps(objects).decode(), self.model, "dinox-detection", 1)
 

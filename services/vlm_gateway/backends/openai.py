@@ -1,8 +1,12 @@
 """``openai``: any OpenAI-compatible chat-completions server (GPT-4V/4o, Qwen-VL behind vLLM).
 
-Images go as base64 PNG data URLs; the answer's JSON schema goes as ``response_format`` when the
-server supports structured output, and is parsed robustly otherwise (fences, trailing text). An
-invalid answer gets one re-ask that says what was wrong; a second one is a 502 that says why.
+The official SDK carries the calls (:mod:`.sdk`); the host preset (:mod:`..hosts`) gives base
+URL, key variable, model and image ``detail``; the model's family (:mod:`.families`) gives the
+decoding parameters. Images go as base64 PNG data URLs; the answer's JSON schema goes as
+``response_format`` when the server supports structured output, and is parsed robustly otherwise
+(fences, trailing text). An invalid answer gets one re-ask that says what was wrong; a second
+one is a 502 that says why. A refusal or a truncated answer is a 502 with the upstream's reason
+at once: asking again would pay for the same answer.
 """
 
 from __future__ import annotations
@@ -10,17 +14,24 @@ from __future__ import annotations
 import base64
 import logging
 import os
-import time
 from typing import Annotated, Any
 
-import httpx
+import openai
 import orjson
 from pydantic import BaseModel, Field, ValidationError
 
 from services.common.gateway_api import DecomposeResult, DirectionResult, SwitchResult
-from services.common.http import make_client
 from services.common.schemas import Box
-from services.vlm_gateway.backends.base import Answer, Detected, Located, Prepared, register
+from services.vlm_gateway.backends import sdk
+from services.vlm_gateway.backends.base import (
+    Answer,
+    Detected,
+    Located,
+    Prepared,
+    box_in_image,
+    register,
+)
+from services.vlm_gateway.backends.families import decoding
 from services.vlm_gateway.jsonparse import NoJSONError, extract_json
 from services.vlm_gateway.prompts import PromptRegistry
 from services.vlm_gateway.reliability import (
@@ -28,9 +39,7 @@ from services.vlm_gateway.reliability import (
     MissingKeyError,
     RetryPolicy,
     UpstreamError,
-    call_with_retries,
-    classify_exception,
-    classify_response,
+    guarded,
 )
 from services.vlm_gateway.settings import GatewaySettings
 
@@ -87,31 +96,28 @@ class OpenAIBackend:
     box_convention = "in pixels of the image (origin top-left, x right, y down)"
 
     def __init__(
-        self,
-        settings: GatewaySettings,
-        base_url: str | None = None,
-        model: str | None = None,
-        key_env: str | None = None,
-        structured: bool | None = None,
+        self, settings: GatewaySettings, host: str = "openai", structured: bool | None = None
     ) -> None:
         self.settings = settings
-        self.base_url = (base_url or settings.openai_base_url).rstrip("/")
-        self.model = model or settings.openai_model
-        self.key_env = settings.openai_key_env if key_env is None else key_env
+        self.host = settings.upstream_host(host)
+        self.base_url = self.host.base_url.rstrip("/")
+        self.model = self.host.model
+        self.key_env = self.host.key_env
         self.structured = settings.openai_structured_output if structured is None else structured
         self.prompts = PromptRegistry(pinned=settings.prompt_versions)
         self.policy = RetryPolicy.from_settings(settings)
         self.breaker = CircuitBreaker.from_settings(self.name, settings)
-        # retries live in call_with_retries (they honour Retry-After), not in the transport
-        self.client = make_client(self.base_url, timeout_s=settings.upstream_timeout_s, retries=0)
         self.on_call: UpstreamStats = lambda kind, seconds: None
+        self.client = sdk.make_client(
+            self.base_url, settings.upstream_timeout_s, self.policy, lambda: self.on_call
+        )
 
     def fingerprint(self, endpoint: str) -> str:
         versions = ",".join(f"{p}.v{self.prompts.get(p).version}" for p in self.prompts.ids())
-        s = self.settings
+        params = ",".join(f"{k}={v}" for k, v in decoding(self.model, self.settings).items())
         return (
-            f"{self.name}|{self.base_url}|{self.model}|t={s.temperature}|max={s.max_tokens}"
-            f"|structured={self.structured}|detail={s.openai_image_detail}|{versions}"
+            f"{self.name}|{self.base_url}|{self.model}|{params}"
+            f"|structured={self.structured}|detail={self.host.image_detail}|{versions}"
         )
 
     def _key(self) -> str | None:
@@ -123,10 +129,10 @@ class OpenAIBackend:
         return key
 
     def _image_part(self, png: bytes) -> dict[str, Any]:
-        return {
-            "type": "image_url",
-            "image_url": {"url": data_url(png), "detail": self.settings.openai_image_detail},
-        }
+        image: dict[str, Any] = {"url": data_url(png)}
+        if self.host.image_detail is not None:  # only OpenAI defines it; others may misread it
+            image["detail"] = self.host.image_detail
+        return {"type": "image_url", "image_url": image}
 
     def messages(
         self, prompt_id: str, p: Prepared, values: dict[str, str]
@@ -148,38 +154,36 @@ class OpenAIBackend:
     async def chat(
         self, messages: list[dict[str, Any]], schema: dict[str, Any] | None, name: str
     ) -> str:
-        """One completion (with retries); returns the assistant's text."""
-        key = self._key()
+        """One completion (the SDK retries); returns the assistant's text."""
+        client, auth = sdk.with_key(self.client, self._key())
         body: dict[str, Any] = {
             "model": self.model,
             "messages": messages,
-            "temperature": self.settings.temperature,
-            "max_tokens": self.settings.max_tokens,
+            **decoding(self.model, self.settings),
+            "extra_headers": auth,
         }
         if self.structured and schema is not None and schema.get("type") == "object":
             body["response_format"] = {
                 "type": "json_schema",
                 "json_schema": {"name": name, "schema": schema, "strict": True},
             }
-        headers = {"Authorization": f"Bearer {key}"} if key else {}
 
         async def once() -> str:
-            t0 = time.perf_counter()
             try:
-                r = await self.client.post("/chat/completions", json=body, headers=headers)
-            except httpx.HTTPError as e:
-                self.on_call("error", time.perf_counter() - t0)
-                raise classify_exception(e, self.name) from e
-            self.on_call("ok" if r.status_code < 300 else "error", time.perf_counter() - t0)
-            err = classify_response(r, self.name)
-            if err is not None:
-                raise err
-            try:
-                return str(r.json()["choices"][0]["message"]["content"] or "")
-            except (ValueError, KeyError, IndexError, TypeError) as e:
-                raise UpstreamError("bad_output", f"{self.name}: malformed completion body") from e
+                # parse() raises the typed finish_reason errors (length, content_filter)
+                completion = await client.chat.completions.parse(**body)
+            except (openai.OpenAIError, ValueError) as e:
+                raise sdk.upstream_error(e, self.name) from e
+            if not completion.choices:
+                raise UpstreamError("bad_output", f"{self.name}: malformed completion body")
+            message = completion.choices[0].message
+            if message.refusal:
+                raise UpstreamError("refusal", f"{self.name}: the model refused: {message.refusal}")
+            if not message.content:
+                raise UpstreamError("bad_output", f"{self.name}: the answer is empty")
+            return message.content
 
-        return await call_with_retries(once, self.policy, self.breaker)
+        return await guarded(once, self.breaker)
 
     async def ask(self, prompt_id: str, p: Prepared, values: dict[str, str]) -> Answer:
         msgs, schema = self.messages(prompt_id, p, values)
@@ -213,12 +217,10 @@ class OpenAIBackend:
         return bbox[0], bbox[1], bbox[2], bbox[3]
 
     def box(self, b: BoxOut, size: tuple[int, int], label: str | None = None) -> Box:
-        w, h = size
         x1, y1, x2, y2 = self.to_pixels(b.bbox, size)
-        x1, x2 = sorted((min(max(x1, 0.0), w), min(max(x2, 0.0), w)))
-        y1, y2 = sorted((min(max(y1, 0.0), h), min(max(y2, 0.0), h)))
         score = min(max(b.score, 0.0), 1.0)
-        return Box(x1=x1, y1=y1, x2=x2, y2=y2, label=label or b.label, score=score)
+        where = f"{self.name} ({self.model}, boxes {self.box_convention})"
+        return box_in_image((x1, y1, x2, y2), size, label or b.label, score, where)
 
     async def locate(self, p: Prepared, phrases: list[str], threshold: float) -> Located:
         ans = await self.ask("detect", p, {"phrases": ", ".join(phrases)})
@@ -231,7 +233,7 @@ class OpenAIBackend:
         return Located(found, ans.raw, ans.model, ans.prompt_id, ans.prompt_version)
 
     async def aclose(self) -> None:
-        await self.client.aclose()
+        await self.client.close()
 
 
 def _match_phrase(label: str, phrases: list[str]) -> str | None:

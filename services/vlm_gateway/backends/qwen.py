@@ -1,10 +1,12 @@
 """``qwen``: Qwen-VL behind an OpenAI-compatible server, with each version's box format.
 
-* Qwen-VL v1: ``<ref>x</ref><box>(x1,y1),(x2,y2)</box>`` on a 0–999 grid;
+* Qwen-VL v1: ``<ref>x</ref><box>(x1,y1),(x2,y2)</box>`` on a 0–1000 grid (its reference
+  code divides by 1000);
 * Qwen2-VL: ``<|object_ref_start|>x<|object_ref_end|><|box_start|>(x1,y1),(x2,y2)<|box_end|>``
   on [0, 1000);
 * Qwen2.5-VL: JSON ``[{"bbox_2d": [x1,y1,x2,y2], "label": x}]`` in absolute pixels of the
-  *resized* input (sides snapped to multiples of 28 within a pixel budget) — scaled back here;
+  *resized* input (sides snapped to multiples of 28 within the server's pixel budget, which
+  the host preset gives) — scaled back here;
 * Qwen3-VL: the same JSON on a 0–1000 grid.
 """
 
@@ -102,9 +104,9 @@ PARSERS: dict[str, Callable[[str], Parsed]] = {
     "qwen2_5_vl": _json_boxes,
     "qwen3_vl": _json_boxes,
 }
-GRID = {"qwen_vl": 999.0, "qwen2_vl": 1000.0, "qwen3_vl": 1000.0}
+GRID = {"qwen_vl": 1000.0, "qwen2_vl": 1000.0, "qwen3_vl": 1000.0}
 CONVENTION = {
-    "qwen_vl": "on a 0-999 grid normalised to the image (x right, y down)",
+    "qwen_vl": "on a 0-1000 grid normalised to the image (x right, y down)",
     "qwen2_vl": "on a 0-1000 grid normalised to the image (x right, y down)",
     "qwen2_5_vl": "in absolute pixels of the image (x right, y down)",
     "qwen3_vl": "on a 0-1000 grid normalised to the image (x right, y down)",
@@ -115,21 +117,14 @@ class QwenBackend(OpenAIBackend):
     name = "qwen"
 
     def __init__(self, settings: GatewaySettings) -> None:
-        super().__init__(
-            settings,
-            base_url=settings.qwen_base_url,
-            model=settings.qwen_model,
-            key_env=settings.qwen_key_env,
-            structured=False,  # Qwen answers best in its own formats; parsed robustly
-        )
+        # Qwen answers best in its own formats (parsed robustly), not under a JSON schema
+        super().__init__(settings, host="qwen", structured=False)
         self.format = settings.qwen_format
         self.box_convention = CONVENTION[self.format]
 
     def fingerprint(self, endpoint: str) -> str:
-        s = self.settings
-        return (
-            f"{super().fingerprint(endpoint)}|{self.format}|{s.qwen_min_pixels}-{s.qwen_max_pixels}"
-        )
+        h = self.host
+        return f"{super().fingerprint(endpoint)}|{self.format}|{h.min_pixels}-{h.max_pixels}"
 
     def to_pixels(
         self, bbox: list[float], size: tuple[int, int]
@@ -138,9 +133,7 @@ class QwenBackend(OpenAIBackend):
         if self.format in GRID:
             sx, sy = w / GRID[self.format], h / GRID[self.format]
         else:  # Qwen2.5-VL: pixels of the resized input
-            rh, rw = smart_resize(
-                h, w, QWEN_FACTOR, self.settings.qwen_min_pixels, self.settings.qwen_max_pixels
-            )
+            rh, rw = smart_resize(h, w, QWEN_FACTOR, self.host.min_pixels, self.host.max_pixels)
             sx, sy = w / rw, h / rh
         return bbox[0] * sx, bbox[1] * sy, bbox[2] * sx, bbox[3] * sy
 
