@@ -3,8 +3,11 @@
 * :class:`FakeOpenAI`: ``POST /v1/chat/completions`` (OpenAI chat completions; also what vLLM
   serves Qwen-VL with). Each call pops the next scripted :class:`Reply` (status, body, headers,
   delay); with an empty script it answers ``default(request)``.
+  :func:`reasoning_rules` makes it reject what the real API rejects for o-series / gpt-5 models;
+  :func:`refusal`, :func:`truncated`, :func:`overloaded` are the API's other answers.
 * :class:`FakeDinoX`: ``POST /v2/task/dinox/detection`` (header ``Token``) → ``task_uuid``;
   ``GET /v2/task_status/{uuid}`` → waiting/running… then success with ``objects`` or failed.
+  ``objects`` may be a function of the uploaded image's (width, height).
 
 Both run under uvicorn in a thread on a port of 18100–18199 and record what they were sent.
 """
@@ -12,8 +15,10 @@ Both run under uvicorn in a thread on a port of 18100–18199 and record what th
 from __future__ import annotations
 
 import asyncio
+import base64
 import contextlib
 import socket
+import struct
 import threading
 import time
 import uuid
@@ -53,6 +58,51 @@ def completion(content: str, model: str = "gpt-4o") -> dict[str, Any]:
     }
 
 
+def refusal(text: str = "I'm sorry, I can't help with that.") -> Reply:
+    """A structured-output refusal: ``content`` null, the reason in ``message.refusal``."""
+    body = completion("")
+    body["choices"][0]["message"] = {"role": "assistant", "content": None, "refusal": text}
+    return Reply(body=body)
+
+
+def truncated(partial: str = '{"target": "cube", "reasoning": "the cube is') -> Reply:
+    body = completion(partial)
+    body["choices"][0]["finish_reason"] = "length"
+    body["usage"]["completion_tokens"] = 512
+    return Reply(body=body)
+
+
+def overloaded(retry_after: str | None = None) -> Reply:
+    err = {"message": "The engine is currently overloaded, please try again later.",
+           "type": "server_error", "param": None, "code": None}  # fmt: skip
+    return Reply(503, {"error": err}, {"retry-after": retry_after} if retry_after else {})
+
+
+def invalid_request(message: str, param: str, code: str) -> Reply:
+    err = {"message": message, "type": "invalid_request_error", "param": param, "code": code}
+    return Reply(400, {"error": err})
+
+
+def reasoning_rules(body: dict[str, Any]) -> Reply | None:
+    """The real API's 400s for reasoning models (o1, o3, o4-mini, gpt-5 …), else None."""
+    model = str(body.get("model", ""))
+    if not (
+        model.startswith(("o1", "o3", "o4")) or (model.startswith("gpt-5") and "chat" not in model)
+    ):
+        return None
+    if "max_tokens" in body:
+        return invalid_request(
+            "Unsupported parameter: 'max_tokens' is not supported with this model. "
+            "Use 'max_completion_tokens' instead.", "max_tokens", "unsupported_parameter",
+        )  # fmt: skip
+    if body.get("temperature", 1) != 1:
+        return invalid_request(
+            f"Unsupported value: 'temperature' does not support {body['temperature']} with this "
+            "model. Only the default (1) value is supported.", "temperature", "unsupported_value",
+        )  # fmt: skip
+    return None
+
+
 def rate_limited(retry_after: str = "1") -> Reply:
     return Reply(
         429,
@@ -89,7 +139,12 @@ def _to_response(r: Reply) -> Response:
 
 
 class FakeOpenAI:
-    def __init__(self, default: Callable[[dict[str, Any]], Reply] | None = None) -> None:
+    def __init__(
+        self,
+        default: Callable[[dict[str, Any]], Reply] | None = None,
+        rules: Callable[[dict[str, Any]], Reply | None] | None = None,
+    ) -> None:
+        self.rules = rules or (lambda body: None)
         self.script: list[Reply] = []
         self.requests: list[dict[str, Any]] = []
         self.headers: list[dict[str, str]] = []
@@ -103,7 +158,7 @@ class FakeOpenAI:
             self.requests.append(body)
             self.headers.append(dict(request.headers))
             self.times.append(time.monotonic())
-            reply = self.script.pop(0) if self.script else self.default(body)
+            reply = self.rules(body) or (self.script.pop(0) if self.script else self.default(body))
             if reply.delay_s:
                 await asyncio.sleep(reply.delay_s)
             return _to_response(reply)
@@ -113,9 +168,20 @@ class FakeOpenAI:
         return len(self.requests)
 
 
+Objects = list[dict[str, Any]] | Callable[[int, int], list[dict[str, Any]]]
+
+
+def data_url_size(url: str) -> tuple[int, int]:
+    """(width, height) of a ``data:image/png;base64,`` URL's PNG."""
+    png = base64.b64decode(url.split(",", 1)[1])
+    w, h = struct.unpack(">II", png[16:24])  # the IHDR chunk
+    return int(w), int(h)
+
+
 class FakeDinoX:
-    def __init__(self, objects: list[dict[str, Any]], polls_before_done: int = 2) -> None:
+    def __init__(self, objects: Objects, polls_before_done: int = 2) -> None:
         self.objects = objects
+        self.sizes: dict[str, tuple[int, int]] = {}
         self.polls_before_done = polls_before_done
         self.fail = False
         self.submits: list[dict[str, Any]] = []
@@ -129,9 +195,11 @@ class FakeDinoX:
             self.tokens.append(token)
             if not token:
                 return JSONResponse({"code": 401, "msg": "missing Token"}, 401)
-            self.submits.append(await request.json())
+            body = await request.json()
+            self.submits.append(body)
             task = uuid.uuid4().hex
             self.polls[task] = 0
+            self.sizes[task] = data_url_size(body["image"])
             return JSONResponse({"code": 0, "msg": "ok", "data": {"task_uuid": task}})
 
         @self.app.get("/v2/task_status/{task}")
@@ -147,7 +215,10 @@ class FakeDinoX:
             if self.fail:
                 data = {"uuid": task, "status": "failed", "error": "image could not be read"}
             else:
-                data = {"uuid": task, "status": "success", "result": {"objects": self.objects}}
+                objects = (
+                    self.objects(*self.sizes[task]) if callable(self.objects) else self.objects
+                )
+                data = {"uuid": task, "status": "success", "result": {"objects": objects}}
             return JSONResponse({"code": 0, "msg": "ok", "data": data})
 
 
