@@ -1,10 +1,11 @@
 """VLM gateway benchmark: cache-hit latency over HTTP, local latency per endpoint, local accuracy.
 
     .venv/bin/python -m bench.gateway_bench [--scenes 240] [--hits 300] [--port 18190]
+    .venv/bin/python -m bench.gateway_bench --parts hits          # the cache figures only
 
-1. Cache-hit latency over HTTP (p50/p95, target p50 ≤ 3 ms): a real gateway process on loopback,
-   one identical ``/v1/localize`` call repeated (Redis when ``REDIS_URL`` answers, else the
-   in-process LRU; both when Redis is up).
+1. Cache-hit latency over HTTP (p50/p95): a real gateway process on loopback, one identical
+   ``/v1/localize`` call repeated — in-process LRU, Redis + L1, Redis alone, and during a Redis
+   stall (SIGSTOP of a private redis-server); see :mod:`bench.gateway_cache`.
 2. ``local`` backend latency per endpoint at 128×128 (target ≤ 20 ms), computed every time
    (``no-store``), with depth and camera sent, in process.
 3. ``local`` accuracy against the sim's ground-truth boxes over random scenes of all tasks
@@ -17,19 +18,15 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import http.client
 import os
 import statistics
-import subprocess
-import sys
 import time
 from collections import defaultdict
 
-import httpx
 import numpy as np
 import orjson
-import redis
 
+from bench import gateway_cache
 from services.common.codecs import encode_png
 from services.common.gateway_api import (
     ENDPOINTS,
@@ -40,7 +37,6 @@ from services.common.gateway_api import (
 )
 from services.common.schemas import Box
 from services.common.service import ServiceMetrics
-from services.launcher import redis_reachable
 from services.sim.core import TASKS, make_env, make_expert
 from services.vlm_gateway.cache import LRUStore
 from services.vlm_gateway.gateway import Gateway
@@ -61,75 +57,6 @@ def sim_observation(task: str, seed: int, steps: int, size: int = 128) -> tuple[
         return env.observe(), env.ground_truth_boxes()
     finally:
         env.close()
-
-
-def cache_hit_latency(port: int, hits: int, redis_url: str | None) -> None:
-    env = {**os.environ, "GATEWAY_PORT": str(port), "GATEWAY_LOG_LEVEL": "WARNING"}
-    env.pop("REDIS_URL", None)
-    if redis_url:
-        env["REDIS_URL"] = redis_url
-        env["GATEWAY_CACHE_NAMESPACE"] = f"vlmgw-bench:{os.getpid()}"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "services.vlm_gateway"],
-        env=env,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-        start_new_session=True,
-    )
-    try:
-        obs, _ = sim_observation("put_in_bowl", 1, 0)
-        body = LocalizeRequest(
-            image=obs.rgb,  # type: ignore[attr-defined]
-            instruction="put the orange cube in the blue bowl",
-        ).model_dump(mode="json", exclude_none=True)
-        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=10) as client:
-            deadline = time.monotonic() + 60
-            while True:
-                try:
-                    if client.get("/readyz").status_code == 200:
-                        break
-                except httpx.HTTPError:
-                    pass
-                if time.monotonic() > deadline:
-                    raise RuntimeError("gateway did not become ready")
-                time.sleep(0.1)
-            first = client.post("/v1/localize", json=body).json()
-            with_httpx = []
-            for _ in range(hits):
-                t0 = time.perf_counter()
-                r = client.post("/v1/localize", json=body)
-                with_httpx.append((time.perf_counter() - t0) * 1000)
-                assert r.json()["cache"] == "hit"
-        # a plain keep-alive HTTP/1.1 client: the figure is the server's, not httpx's overhead
-        conn = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
-        raw = orjson.dumps(body)
-        plain = []
-        for _ in range(hits):
-            t0 = time.perf_counter()
-            conn.request("POST", "/v1/localize", raw, {"Content-Type": "application/json"})
-            answer = conn.getresponse().read()
-            plain.append((time.perf_counter() - t0) * 1000)
-            assert b'"cache":"hit"' in answer
-        conn.close()
-        cache = "redis" if redis_url else "in-process LRU"
-        print(
-            f"cache-hit latency over HTTP ({cache}, {len(body['image'])} B image, n={hits}): "
-            f"p50 {pct(plain, 50):.2f} ms  p95 {pct(plain, 95):.2f} ms  target p50 <= 3 ms\n"
-            f"  same through httpx.Client: p50 {pct(with_httpx, 50):.2f} ms  "
-            f"p95 {pct(with_httpx, 95):.2f} ms; first call (a miss) {first['latency_ms']:.1f} ms "
-            "server-side"
-        )
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-        if redis_url:
-            r = redis.Redis.from_url(redis_url)
-            for key in r.scan_iter(f"vlmgw-bench:{os.getpid()}:*"):
-                r.delete(key)
 
 
 async def local_latency(repeats: int) -> None:
@@ -291,10 +218,7 @@ def main() -> None:
     load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
     print(f"machine: {os.cpu_count()} CPUs, load average {load} (latencies scale with it)")
     if "hits" in parts:
-        cache_hit_latency(args.port, args.hits, None)
-        redis_url = os.environ.get("REDIS_URL", "redis://127.0.0.1:6379/0")
-        if redis_reachable(redis_url):
-            cache_hit_latency(args.port + 1, args.hits, redis_url)
+        gateway_cache.run(args.port, args.hits)
     if "latency" in parts:
         asyncio.run(local_latency(args.repeats))
     if "accuracy" in parts:
