@@ -165,3 +165,20 @@ async def test_half_open_breaker_admits_exactly_one_trial(fake: tuple[FakeOpenAI
         assert all("circuit open" in r.json()["detail"] for r in rs if r.status_code == 503)
         r = await client.post("/v1/switch", json=request(IMAGE, goal_image=IMAGE))
     assert r.status_code == 200 and f.calls == 3  # the trial succeeded: closed again
+
+
+@pytest.mark.parametrize(
+    "body",
+    ["[]", "null", '{"choices": []}', '{"choices": [{"message": {}}]}', '{"id": 1}',
+     '{"choices": [{"message": {"content": 7}, "finish_reason": "stop"}]}'],
+)  # fmt: skip
+@pytest.mark.filterwarnings("ignore:Pydantic serializer warnings")  # the SDK re-dumps the int
+async def test_malformed_completions_are_a_502_never_a_500(
+    fake: tuple[FakeOpenAI, str], body: str
+) -> None:
+    f, url = fake
+    f.script = [Reply(200, body)]
+    async with gateway(settings(url, upstream_retries=0)) as (_, client):
+        r = await client.post("/v1/direction", json=request(IMAGE))
+    assert r.status_code == 502 and r.headers["content-type"] == "application/problem+json"
+    assert r.json()["detail"].startswith("openai: ")

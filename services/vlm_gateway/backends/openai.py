@@ -170,18 +170,19 @@ class OpenAIBackend:
 
         async def once() -> str:
             try:
-                # parse() raises the typed finish_reason errors (length, content_filter)
+                # parse() raises the typed finish_reason errors (length, content_filter); the
+                # SDK builds its models unvalidated, so a body of the wrong shape fails as
+                # AttributeError/TypeError here or below
                 completion = await client.chat.completions.parse(**body)
-            except (openai.OpenAIError, ValueError) as e:
+                message = completion.choices[0].message
+                refusal, content = message.refusal, message.content
+            except (openai.OpenAIError, ValueError, AttributeError, TypeError, IndexError) as e:
                 raise sdk.upstream_error(e, self.name) from e
-            if not completion.choices:
-                raise UpstreamError("bad_output", f"{self.name}: malformed completion body")
-            message = completion.choices[0].message
-            if message.refusal:
-                raise UpstreamError("refusal", f"{self.name}: the model refused: {message.refusal}")
-            if not message.content:
-                raise UpstreamError("bad_output", f"{self.name}: the answer is empty")
-            return message.content
+            if refusal:
+                raise UpstreamError("refusal", f"{self.name}: the model refused: {refusal}")
+            if not isinstance(content, str) or not content:
+                raise UpstreamError("bad_output", f"{self.name}: the answer holds no text")
+            return content
 
         return await guarded(once, self.breaker)
 
