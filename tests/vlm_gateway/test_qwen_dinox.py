@@ -17,8 +17,8 @@ IMAGE = png(scene_image(W, H, {"cube": (10, 10, 20, 20)}))
 # a cube at x 25..50, y 15..30 of the 100×60 image, in each version's coordinates
 ANSWERS = {
     "qwen_vl": "<ref>orange cube</ref><box>(250,250),(500,500)</box>".replace(
-        "(250,250),(500,500)", f"({round(25 / W * 999)},{round(15 / H * 999)}),"
-        f"({round(50 / W * 999)},{round(30 / H * 999)})"
+        "(250,250),(500,500)", f"({round(25 / W * 1000)},{round(15 / H * 1000)}),"
+        f"({round(50 / W * 1000)},{round(30 / H * 1000)})"
     ),
     "qwen2_vl": "<|object_ref_start|>orange cube<|object_ref_end|>"
     "<|box_start|>(250,250),(500,500)<|box_end|>",
