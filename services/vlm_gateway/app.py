@@ -39,8 +39,9 @@ ERRORS: dict[int | str, dict[str, object]] = {
     for s, d in {
         413: "image too large (bytes or pixels)",
         422: "invalid input (image does not decode, unknown backend, text too long)",
-        502: "upstream failed or answered invalid output",
-        503: "missing API key, circuit open or upstream rate limit",
+        502: "upstream failed, refused the request, refused to answer, was cut off, or answered "
+        "invalid output (a box outside the image included); the detail carries its reason",
+        503: "missing API key, circuit open, upstream 503 or rate limit (with Retry-After)",
         504: "upstream timed out",
     }.items()
 }
