@@ -30,6 +30,7 @@ from services.common.gateway_api import LocalizeRequest
 from services.sim.core import make_env
 
 REDIS_TIMEOUT_S = 0.25
+COOLDOWN_S = 1.0  # short here, so that a few trials fall within the stall
 INSTRUCTION = "put the orange cube in the blue bowl"
 
 
@@ -172,7 +173,7 @@ def run(port: int, n: int) -> None:
 
 def stall(port: int, url: str, proc: subprocess.Popen[Any], body: bytes, n: int) -> None:
     fresh = bodies(min(n, 100) + 1)[1:]
-    with gateway_process(port, url, GATEWAY_REDIS_COOLDOWN_S="5"):
+    with gateway_process(port, url, GATEWAY_REDIS_COOLDOWN_S=str(COOLDOWN_S)):
         conn = http.client.HTTPConnection("127.0.0.1", port, timeout=30)
         timed(conn, body, b'"cache":"')
         os.kill(proc.pid, signal.SIGSTOP)
@@ -189,5 +190,6 @@ def stall(port: int, url: str, proc: subprocess.Popen[Any], body: bytes, n: int)
     print(line("Redis stalled (SIGSTOP), hits", during, f"target p95 <= {budget:.0f} ms"))
     print(line("Redis stalled, fresh requests (computed)", misses))
     print(f"    during the {seconds:.1f} s stall: {c['gateway_cache_errors_total']:.0f} Redis "
-          f"timeouts, {c['gateway_cache_bypassed_total']:.0f} operations bypassed "
-          f"(cool-down 5 s, timeout {REDIS_TIMEOUT_S * 1000:.0f} ms)")  # fmt: skip
+          f"timeouts (at most 1 + stall / cool-down = {1 + seconds / COOLDOWN_S:.1f}), "
+          f"{c['gateway_cache_bypassed_total']:.0f} operations bypassed "
+          f"(cool-down {COOLDOWN_S:.0f} s, timeout {REDIS_TIMEOUT_S * 1000:.0f} ms)")  # fmt: skip
