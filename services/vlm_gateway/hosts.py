@@ -5,7 +5,8 @@ can still be set by hand (``GATEWAY_QWEN_BASE_URL`` …), which wins over the pr
 
 The pixel budget is the one the *server's* image processor resizes with: Qwen2.5-VL answers
 boxes in pixels of that resized image, so the gateway must resize the same way to map them back
-(a 1280×960 frame resized with 1280·28² on the server but 16384·28² here is off by ~75 px).
+(a 1280×960 frame resized with 1280·28² on the server but 16384·28² here puts a box edge at
+x = 1010 some 110 px off).
 """
 
 from __future__ import annotations
