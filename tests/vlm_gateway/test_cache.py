@@ -57,9 +57,12 @@ def fake(monkeypatch: pytest.MonkeyPatch) -> Iterator[tuple[FakeOpenAI, str]]:
 
 
 def _settings(url: str, ns: str, **kw: Any) -> GatewaySettings:
+    # a generous Redis timeout: on a loaded machine one slow reply would start a bypass
+    # (the cache breaker) and turn these tests' hits into misses
+    base: dict[str, Any] = {"redis_timeout_s": 2.0}
     return GatewaySettings(
         backend="openai", openai_base_url=f"{url}/v1", openai_key_env=KEY_ENV,
-        cache_namespace=ns, upstream_backoff_s=0.01, **kw,
+        cache_namespace=ns, upstream_backoff_s=0.01, **{**base, **kw},
     )  # fmt: skip
 
 
