@@ -57,9 +57,12 @@ def fake(monkeypatch: pytest.MonkeyPatch) -> Iterator[tuple[FakeOpenAI, str]]:
 
 
 def _settings(url: str, ns: str, **kw: Any) -> GatewaySettings:
+    # a generous Redis timeout: on a loaded machine one slow reply would start a bypass
+    # (the cache breaker) and turn these tests' hits into misses
+    base: dict[str, Any] = {"redis_timeout_s": 2.0}
     return GatewaySettings(
         backend="openai", openai_base_url=f"{url}/v1", openai_key_env=KEY_ENV,
-        cache_namespace=ns, upstream_backoff_s=0.01, **kw,
+        cache_namespace=ns, upstream_backoff_s=0.01, **{**base, **kw},
     )  # fmt: skip
 
 
@@ -206,11 +209,12 @@ async def test_redis_killed_mid_run_keeps_answering(fake: tuple[FakeOpenAI, str]
         assert r.status_code == 200 and r.json()["cache"] == "miss" and f.calls == 2
         r = await client.post("/v1/direction", json=request(OTHER))  # degraded to in-process
         assert r.status_code == 200 and r.json()["cache"] == "hit" and f.calls == 2
-        assert metric(app, "gateway_cache_errors_total", op="get") >= 1
-        assert metric(app, "gateway_cache_errors_total", op="set") >= 1
+        # the first failure starts a bypass: the rest never wait on the dead Redis
+        assert metric(app, "gateway_cache_errors_total", op="get") == 1
+        assert metric(app, "gateway_cache_bypassed_total", op="set") >= 1
         ready = await client.get("/readyz")
         assert ready.status_code == 200
-        assert ready.json()["checks"] == {"cache_redis_unreachable_degraded": "ok"}
+        assert ready.json()["checks"] == {"cache_redis_bypassed_degraded": "ok"}
 
 
 async def test_in_process_cache_and_typed_client(image_b64: str) -> None:
