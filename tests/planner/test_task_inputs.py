@@ -118,6 +118,7 @@ async def test_vlmpc_prior_executes_the_sampling_mean_without_predicting(
     ep = await pc.create_episode(
         EpisodeCreate(task="push_button", method="vlmpc-prior", seed=4, max_steps=3)
     )
+    rec.sent.clear()  # creation asks /v1/decompose whether the instruction can be grounded
     for _ in range(3):
         await pc.step(ep.id)
     steps = (await pc.trace(ep.id)).steps
