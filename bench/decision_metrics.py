@@ -1,0 +1,117 @@
+"""Decision quality of one planner step, and its summary per task (``bench/decision_bench.py``).
+
+A *state* is one planner step: N candidates, their true progress (metres of work done, from
+``services.sim.progress``) and, per frame source (``model``: DMVFN-Act, ``oracle``: the sim's
+own rollouts), each cost term over the candidates. Lower cost must mean more progress, so the
+rank correlation is taken between −cost and progress (+1: the cost ranks candidates perfectly).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from scipy.stats import spearmanr
+
+TERMS = ("total", "pixel", "vlm")
+SOURCES = ("model", "oracle")
+
+
+def rank_agreement(cost: np.ndarray, progress: np.ndarray) -> float:
+    """Spearman ρ between −cost and progress; NaN where either is the same for all candidates."""
+    cost, progress = np.asarray(cost, float), np.asarray(progress, float)
+    if np.ptp(cost) <= 0 or np.ptp(progress) <= 0:
+        return math.nan
+    return float(spearmanr(-cost, progress).statistic)
+
+
+def regret(progress: np.ndarray, index: int) -> float:
+    """Best true progress among the candidates minus that of candidate ``index`` (metres, ≥ 0)."""
+    p = np.asarray(progress, float)
+    return float(p.max() - p[index])
+
+
+def state_metrics(
+    progress: np.ndarray, costs: dict[str, dict[str, np.ndarray | None]], chosen: dict[str, int]
+) -> dict[str, Any]:
+    """Per source and term: ρ and the regret of its argmin (``total``: the planner's own choice,
+    ``chosen[source]``); the regret of the mean candidate (candidate 0 = μ_t)."""
+    p = np.asarray(progress, float)
+    out: dict[str, Any] = {
+        "progress_best_m": float(p.max()),
+        "progress_mean_candidate_m": float(p[0]),
+        "progress_std_m": float(p.std()),
+        "regret_mean_candidate_m": regret(p, 0),
+    }
+    for src, terms in costs.items():
+        row: dict[str, Any] = {}
+        for term, cost in terms.items():
+            if cost is None:
+                continue
+            c = np.asarray(cost, float)
+            pick = chosen[src] if term == "total" else int(np.argmin(c))
+            row[term] = {
+                "spearman": rank_agreement(c, p),
+                "regret_m": regret(p, pick),
+                "picked_mean": pick == 0,
+                "span": float(np.ptp(c)),
+            }
+        out[src] = row
+    return out
+
+
+def _mean(values: list[float]) -> float | None:
+    v = [x for x in values if x is not None and math.isfinite(x)]
+    return float(np.mean(v)) if v else None
+
+
+def summarise(states: list[dict[str, Any]]) -> dict[str, Any]:
+    """Means over the states of one task (ρ over the states where it is defined)."""
+    out: dict[str, Any] = {
+        "states": len(states),
+        "regret_mean_candidate_m": _mean([s["regret_mean_candidate_m"] for s in states]),
+        "progress_best_m": _mean([s["progress_best_m"] for s in states]),
+        "progress_std_m": _mean([s["progress_std_m"] for s in states]),
+        "no_cost_fraction": _mean([float(s["no_cost"]) for s in states]),
+        "gripper_choice_fraction": _mean([float(s["gripper_choice"]) for s in states]),
+        "vlm_model_vs_oracle_spearman": _mean([s["vlm_model_vs_oracle"] for s in states]),
+    }
+    for src in SOURCES:
+        for term in TERMS:
+            rows = [s[src][term] for s in states if term in s.get(src, {})]
+            if not rows:
+                continue
+            out[f"{src}.{term}"] = {
+                "spearman": _mean([r["spearman"] for r in rows]),
+                "spearman_n": sum(math.isfinite(r["spearman"]) for r in rows),
+                "regret_m": _mean([r["regret_m"] for r in rows]),
+                "picked_mean_fraction": _mean([float(r["picked_mean"]) for r in rows]),
+                "span_median": float(np.median([r["span"] for r in rows])),
+            }
+    return out
+
+
+def _fmt(x: float | None, scale: float = 1.0, nd: int = 2) -> str:
+    return "   -" if x is None else f"{x * scale:6.{nd}f}"
+
+
+def table(summary: dict[str, dict[str, Any]]) -> str:
+    """One row per task and frame source: ρ and regret (mm) of each term, the mean's regret."""
+    head = (
+        f"{'task':<15}{'frames':<7}{'n':>3} |{'ρ total':>8}{'ρ pixel':>8}{'ρ vlm':>8} |"
+        f"{'regret mm: chosen':>18}{'pixel':>7}{'vlm':>7}{'mean':>7} |{'picked μ':>9}"
+        f"{'spread mm':>10}"
+    )
+    lines = [head, "-" * len(head)]
+    for task, s in summary.items():
+        for src in SOURCES:
+            t, p, v = (s.get(f"{src}.{k}") or {} for k in TERMS)
+            rho = "  ".join(_fmt(x.get("spearman")) for x in (t, p, v))
+            mm = [_fmt(x.get("regret_m"), 1000, 1) for x in (t, p, v)]
+            mm.append(_fmt(s["regret_mean_candidate_m"], 1000, 1))
+            lines.append(
+                f"{task:<15}{src:<7}{s['states']:>3} |  {rho} |            {' '.join(mm)} |"
+                f"   {_fmt(t.get('picked_mean_fraction'))} {_fmt(s['progress_std_m'], 1000, 1)}"
+            )
+    return "\n".join(lines)
