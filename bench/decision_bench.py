@@ -216,7 +216,10 @@ class Bench:
                           f"{row['regret_mean_candidate_m'] * 1000:.1f} mm ({row['wall_s']} s)",
                           flush=True)  # fmt: skip
         summary = {t: summarise([r for r in rows if r["task"] == t]) for t in a.tasks}
-        return {"config": self.config(), "summary": summary, "states": rows}
+        by_source = {s: summarise([r for r in rows if r["source"] == s]) for s in SOURCES}
+        by_source = {k: v for k, v in by_source.items() if v["states"]}
+        return {"config": self.config(), "summary": summary, "by_source": by_source,
+                "states": rows}  # fmt: skip
 
     def config(self) -> dict[str, Any]:
         a = self.args
@@ -272,6 +275,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "progress minus the pick's (mm); mean = candidate 0 (μ_t)"
     )
     print(table(result["summary"]))
+    print("\nby state source, all tasks:")
+    print(table(result["by_source"]))
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(result, indent=1))
