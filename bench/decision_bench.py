@@ -36,6 +36,7 @@ from services.common.gateway_api import GatewayClient
 from services.common.schemas import TaskSpec
 from services.common.seeds import split_of, split_seeds
 from services.planner.base import Clients, EpisodeContext, History, make_planner
+from services.planner.deps import DependencyError
 from services.planner.episodes import step_seed
 from services.planner.pixel_cost import pixel_cost
 from services.planner.settings import PlannerSettings
@@ -92,10 +93,16 @@ class Bench:
         self.oracle = make_planner("vlmpc-oracle", self.settings)
 
     def task_view(self, env: SimEnv) -> TaskSpec:
-        """What the planner is given, as in an episode (evaluation protocol v2)."""
+        """What the planner is given: as in an episode (evaluation protocol v2) for ``language``
+        and ``goal``; ``both`` gives the instruction and the goal image, so that φD's switch
+        between the pixel and the VLM cost (Eq. 15) is exercised with language answers."""
+        lang = TaskSpec(task=env.task_name, instruction=env.instruction)
+        if self.args.input == "language":
+            return lang
+        goal = codecs.encode_png(env.goal_image())
         if self.args.input == "goal":
-            return TaskSpec(goal_image=codecs.encode_png(env.goal_image()))
-        return TaskSpec(task=env.task_name, instruction=env.instruction)
+            return TaskSpec(goal_image=goal)
+        return lang.model_copy(update={"goal_image": goal})
 
     def context(self, st: State, task: TaskSpec) -> EpisodeContext:
         return EpisodeContext.from_observation(
@@ -247,7 +254,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--states-per-task", type=int, default=8)
     ap.add_argument("-n", type=int, default=64, help="N candidate sequences")
     ap.add_argument("-t", type=int, default=5, help="T horizon")
-    ap.add_argument("--input", choices=["language", "goal"], default="language")
+    ap.add_argument("--input", choices=["language", "goal", "both"], default="language")
     ap.add_argument("--planner-steps", type=int, default=12, help="longest VLMPC lead-in")
     ap.add_argument("--seed-offset", type=int, default=SEED_OFFSET, help="first dev seed")
     ap.add_argument("--weights", type=Path, default=None, help="default: the predictor's")
@@ -266,7 +273,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = parse_args(argv)
-    result = asyncio.run(bench(args))
+    try:
+        result = asyncio.run(bench(args))
+    except DependencyError as e:  # e.g. goal input the gateway cannot plan from (a 4xx)
+        raise SystemExit(f"decision bench: a planner step failed: {e}") from e
     c = result["config"]
     print(f"\ndecision benchmark: N={c['N']} T={c['T']}, {c['input']} input, "
           f"{c['states_per_task']} dev-seed states per task, weights {c['weights']}")  # fmt: skip
