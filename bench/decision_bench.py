@@ -19,6 +19,7 @@ import argparse
 import asyncio
 import copy
 import json
+import math
 import time
 from contextlib import AsyncExitStack
 from dataclasses import dataclass, field
@@ -28,9 +29,8 @@ from typing import Any
 import httpx
 import numpy as np
 import torch
-from scipy.stats import spearmanr
 
-from bench.decision_metrics import state_metrics, summarise, table
+from bench.decision_metrics import spearman, state_metrics, summarise, table
 from services.common import codecs
 from services.common.gateway_api import GatewayClient
 from services.common.schemas import TaskSpec
@@ -187,14 +187,13 @@ class Bench:
         chosen = {src: int(tr["chosen_index"]) for src, tr in traces.items()}
         row = state_metrics(progress, costs, chosen)
         vm, vo = costs["model"]["vlm"], costs["oracle"]["vlm"]
-        defined = vm is not None and vo is not None and np.ptp(vm) > 0 and np.ptp(vo) > 0
         loc = traces["model"]["vlm"].get("localize", {}).get("result", {})
         return {
             **row,
             "task": st.env.task_name, "seed": st.env.seed, "source": st.source, "step": st.step,
             "no_cost": bool(traces["model"]["no_cost"]),
             "gripper_choice": bool(np.ptp(seq[:, :, 6]) > 0),
-            "vlm_model_vs_oracle": float(spearmanr(vm, vo).statistic) if defined else None,
+            "vlm_model_vs_oracle": None if vm is None or vo is None else spearman(vm, vo),
             "w_D": traces["model"]["w_D"], "sub_goal": loc.get("sub_goal_name"),
             "chosen": chosen, "progress_m": np.round(progress, 5).tolist(),
         }  # fmt: skip
@@ -248,6 +247,15 @@ async def bench(args: argparse.Namespace) -> dict[str, Any]:
         return await Bench(args, Clients(sim=rec, gateway=gw, predictor=rec), rec).run()
 
 
+def finite(x: Any) -> Any:
+    """The result with NaN (an undefined ρ) as null: strict JSON."""
+    if isinstance(x, dict):
+        return {k: finite(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [finite(v) for v in x]
+    return None if isinstance(x, float) and not math.isfinite(x) else x
+
+
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--tasks", default=",".join(TASKS), help="comma-separated task families")
@@ -289,7 +297,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     print(table(result["by_source"]))
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(result, indent=1))
+        args.out.write_text(json.dumps(finite(result), indent=1, allow_nan=False))
         print(f"written {args.out}")
     return result
 

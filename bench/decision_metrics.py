@@ -12,18 +12,31 @@ import math
 from typing import Any
 
 import numpy as np
-from scipy.stats import spearmanr
 
 TERMS = ("total", "pixel", "vlm")
 SOURCES = ("model", "oracle")
 
 
+def ranks(x: np.ndarray) -> np.ndarray:
+    """Ranks 0..n-1, ties sharing their average rank (as Spearman's ρ needs)."""
+    x = np.asarray(x, float)
+    order = np.empty(len(x))
+    order[np.argsort(x, kind="stable")] = np.arange(len(x))
+    _, tie, count = np.unique(x, return_inverse=True, return_counts=True)
+    return (np.bincount(tie, weights=order) / count)[tie]
+
+
+def spearman(a: np.ndarray, b: np.ndarray) -> float:
+    """Spearman's rank correlation; NaN where either is the same for all entries."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if np.ptp(a) <= 0 or np.ptp(b) <= 0:
+        return math.nan
+    return float(np.corrcoef(ranks(a), ranks(b))[0, 1])
+
+
 def rank_agreement(cost: np.ndarray, progress: np.ndarray) -> float:
     """Spearman ρ between −cost and progress; NaN where either is the same for all candidates."""
-    cost, progress = np.asarray(cost, float), np.asarray(progress, float)
-    if np.ptp(cost) <= 0 or np.ptp(progress) <= 0:
-        return math.nan
-    return float(spearmanr(-cost, progress).statistic)
+    return spearman(-np.asarray(cost, float), progress)
 
 
 def regret(progress: np.ndarray, index: int) -> float:

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from bench.decision_bench import main
-from bench.decision_metrics import rank_agreement, regret, state_metrics, summarise
+from bench.decision_metrics import rank_agreement, ranks, regret, spearman, state_metrics, summarise
 from services.common.seeds import split_of
 
 
@@ -19,6 +19,14 @@ def test_rank_agreement_is_positive_when_lower_cost_means_more_progress() -> Non
     assert rank_agreement(-progress * 7.0, progress) == pytest.approx(1.0)
     assert rank_agreement(progress, progress) == pytest.approx(-1.0)
     assert math.isnan(rank_agreement(np.zeros(4), progress))  # a flat cost ranks nothing
+
+
+def test_ties_share_their_average_rank() -> None:
+    assert ranks(np.array([3.0, 1.0, 3.0, 2.0])).tolist() == [2.5, 0.0, 2.5, 1.0]
+    # ρ is Pearson's r of the ranks: monotone transforms do not change it
+    a, b = np.array([0.1, 0.4, 0.2, 0.9, 0.5]), np.array([1.0, 3.0, 2.0, 5.0, 3.0])
+    assert spearman(np.exp(a), b) == pytest.approx(spearman(a, b))
+    assert spearman(a, b) == pytest.approx(np.corrcoef([0, 2, 1, 4, 3], [0, 2.5, 1, 4, 2.5])[0, 1])
 
 
 def test_regrets_of_the_pick_the_mean_and_each_term() -> None:
