@@ -8,9 +8,9 @@ the validated ``result`` plus ``raw``, ``backend``, ``model``, ``prompt_id``, ``
 
 from __future__ import annotations
 
-from typing import Any, Literal, TypeVar
+from typing import Any, ClassVar, Literal, TypeVar
 
-from pydantic import BaseModel, Field, field_validator
+from pydantic import BaseModel, Field, field_validator, model_validator
 
 from services.common.http import ServiceClient
 from services.common.schemas import Box, Matrix3, Matrix4, NpyB64, PngB64, Strict
@@ -51,6 +51,14 @@ class GatewayRequest(Strict):
     oracle_boxes: dict[str, Box] | None = Field(
         default=None, description="ground-truth boxes by class, used only by the oracle backend"
     )
+    needs_task_input: ClassVar[bool] = True
+    """The paper's prompts need G or L (goal-image episodes send no instruction)."""
+
+    @model_validator(mode="after")
+    def _goal_or_instruction(self) -> GatewayRequest:
+        if self.needs_task_input and not self.instruction.strip() and self.goal_image is None:
+            raise ValueError("one of instruction and goal_image is needed")
+        return self
 
 
 class DirectionRequest(GatewayRequest):
@@ -67,10 +75,10 @@ class SwitchRequest(GatewayRequest):
 
 class DecomposeRequest(GatewayRequest):
     image: PngB64 | None = Field(default=None, description="optional scene image")  # type: ignore[assignment]
-    instruction: str = Field(min_length=1, max_length=4000)
 
 
 class DetectRequest(GatewayRequest):
+    needs_task_input: ClassVar[bool] = False
     prompt: str = Field(
         min_length=1, max_length=1000, description='open-vocabulary phrases, "red cube . blue bowl"'
     )

@@ -21,6 +21,7 @@ from services.vlm_gateway.prepare import key_parts, prepare
 from services.vlm_gateway.reliability import CircuitOpenError, MissingKeyError, UpstreamError
 from services.vlm_gateway.rules import RuleParams
 from services.vlm_gateway.scene import Vocabulary
+from services.vlm_gateway.segment import ColourSegmenter
 from services.vlm_gateway.settings import GatewaySettings
 
 
@@ -66,7 +67,8 @@ class Gateway:
         self.vocab = Vocabulary.load(settings.vocabulary_path)
         self.rules = RuleParams()
         self._backends: dict[str, Backend] = {}
-        self.plans: dict[tuple[str, str | None], tuple[str | None, list[SubTask]]] = {}
+        self.plans: dict[tuple[str | None, ...], tuple[tuple[str, ...], list[SubTask]]] = {}
+        self.segmenter = ColourSegmenter(self.vocab)  # goal-image comparison (goal_plan)
         for endpoint in ENDPOINTS:  # fail at start-up on a typo, not at the first request
             self.spec(endpoint, None)
         if settings.fallback_backend:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import re
 from collections.abc import Awaitable, Callable
 from typing import TYPE_CHECKING, Any
@@ -22,6 +23,7 @@ from services.common.schemas import Box
 from services.vlm_gateway import rules
 from services.vlm_gateway.backends.base import Answer, Located, Prepared
 from services.vlm_gateway.backends.openai import LocalizeOut, NamesOut, OpenAIBackend
+from services.vlm_gateway.goal_plan import compare, goal_plan
 from services.vlm_gateway.prepare import centre_3d, surface_points
 from services.vlm_gateway.prompts import describe_axes
 from services.vlm_gateway.rules import RULES_ID, RULES_VERSION
@@ -76,20 +78,41 @@ def display(gw: Gateway, cls: str) -> str:
     return max(gw.vocab.classes[cls].synonyms, key=len)
 
 
-def _plan(gw: Gateway, p: Prepared) -> tuple[str | None, list[SubTask]]:
-    key = (p.req.instruction, p.req.task)
-    if key not in gw.plans:  # an episode repeats its instruction every step: parse it once
+def _goal_only(p: Prepared) -> bool:
+    return p.goal is not None and not p.req.instruction.strip()
+
+
+def _plan(gw: Gateway, p: Prepared) -> tuple[tuple[str, ...], list[SubTask]]:
+    """The scene's classes (gripper first) and the ordered sub-tasks: parsed from the
+    instruction, or, with a goal image and no instruction, found by comparing O_t with G."""
+    if _goal_only(p):
+        if p.image is None:
+            raise ProblemError(422, "a goal image without an instruction needs the image O_t")
+        assert p.goal is not None
+        key: tuple[str | None, ...] = ("goal", *(_digest(a) for a in (p.image, p.goal)))
+    else:
+        key = (p.req.instruction, p.req.task)
+    if key not in gw.plans:  # an episode asks several prompts per step: plan once
         if len(gw.plans) > 4096:
             gw.plans.clear()
-        gw.plans[key] = parse_instruction(p.req.instruction, gw.vocab, p.req.task)
-    task, subtasks = gw.plans[key]
+        if _goal_only(p):
+            assert p.image is not None and p.goal is not None
+            gw.plans[key] = goal_plan(compare(gw.segmenter, p.image, p.goal))
+        else:
+            task, parsed = parse_instruction(p.req.instruction, gw.vocab, p.req.task)
+            gw.plans[key] = (gw.vocab.scene(task), parsed)
+    scene, subtasks = gw.plans[key]
     if not subtasks:
         raise ProblemError(
             422,
             "the instruction names no object of the scene vocabulary "
             f"({', '.join(c for c in gw.vocab.classes if c != GRIPPER)})",
         )
-    return task, subtasks
+    return scene, subtasks
+
+
+def _digest(a: np.ndarray) -> str:
+    return hashlib.sha256(np.ascontiguousarray(a).data).hexdigest()
 
 
 def _start_index(gw: Gateway, p: Prepared, subtasks: list[SubTask]) -> int:
@@ -156,8 +179,7 @@ def _region_centres(state: rules.SceneState, subtasks: list[SubTask], p: Prepare
 async def _rules_localize(
     gw: Gateway, spec: Spec, p: Prepared
 ) -> tuple[LocalizeResult, Located, rules.SceneState]:
-    task, subtasks = _plan(gw, p)
-    scene = gw.vocab.scene(task)
+    scene, subtasks = _plan(gw, p)
     involved = {GRIPPER} | {
         n.partition(":")[0]
         for t in subtasks
@@ -290,8 +312,13 @@ async def switch(gw: Gateway, spec: Spec, p: Prepared) -> Body:
     """φD (Eq. 14): w_D."""
     if spec.reasoner is not None:
         return _from_answer(await gw.backend(spec.reasoner).ask("switch", p, prompt_values(gw, p)))
-    if p.goal is not None and not parse_instruction(p.req.instruction, gw.vocab, p.req.task)[1]:
-        w, why, model = 1.0, "goal image only: the pixel cost is the one guide", "rules"
+    said = p.req.instruction.strip()
+    if p.goal is not None and said and not parse_instruction(said, gw.vocab, p.req.task)[1]:
+        w, why, model = (
+            1.0,
+            "the instruction names nothing: the goal image is the one guide",
+            "rules",
+        )
     else:
         loc_result, loc, _ = await _rules_localize(gw, spec, p)
         _, subtasks = _plan(gw, p)
@@ -311,7 +338,8 @@ async def decompose(gw: Gateway, spec: Spec, p: Prepared) -> Body:
         )
     _, subtasks = _plan(gw, p)
     result = DecomposeResult(subtasks=subtasks)
-    return _body(result, result.model_dump_json(), "instruction-parser", RULES_ID, RULES_VERSION)
+    model = "goal-image-comparison" if _goal_only(p) else "instruction-parser"
+    return _body(result, result.model_dump_json(), model, RULES_ID, RULES_VERSION)
 
 
 @handler("detect")

@@ -36,7 +36,7 @@ from services.common.schemas import Box
 from services.vlm_gateway.scene import GRIPPER, OFF_TABLE
 
 RULES_ID = "local-rules"
-RULES_VERSION = 7
+RULES_VERSION = 8
 """Bumped when a rule changes (the prompt id/version of answers the rules give)."""
 
 

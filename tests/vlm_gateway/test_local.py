@@ -11,7 +11,7 @@ from services.sim.core import TASKS, make_env
 from services.vlm_gateway import rules
 from services.vlm_gateway.scene import Vocabulary, parse_instruction
 from services.vlm_gateway.segment import ColourSegmenter
-from tests.vlm_gateway.conftest import gateway, request, scene_image
+from tests.vlm_gateway.conftest import gateway, png, request, scene_image
 
 VOCAB = Vocabulary.load()
 
@@ -253,9 +253,15 @@ async def test_interference_lists_the_other_objects() -> None:
 
 
 async def test_switch_with_a_goal_image_and_no_instruction(image_b64: str) -> None:
+    # G: the cube drawn inside the bowl; the plan is pick cube, place cube -> bowl
+    inside = {"bowl": (80, 60, 109, 89), "cube": (88, 68, 100, 80), "gripper": (50, 20, 61, 39)}
+    goal = png(scene_image(parts=inside))
     async with gateway() as (_, client):
-        r = await client.post("/v1/switch", json={"image": image_b64, "goal_image": image_b64})
-        assert r.status_code == 200 and r.json()["result"]["w_D"] == 1.0
+        r = await client.post("/v1/switch", json={"image": image_b64, "goal_image": goal})
+        assert r.status_code == 200
+        assert r.json()["result"]["w_D"] == 0.0  # picking first: the goal image would skip it
+        r = await client.post("/v1/switch", json={"image": goal, "goal_image": goal})
+        assert r.status_code == 422 and "no difference" in r.json()["detail"]
         r = await client.post("/v1/switch", json={"image": image_b64})
         assert r.status_code == 422
 
