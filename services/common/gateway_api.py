@@ -22,6 +22,7 @@ NO_CACHE = {"Cache-Control": "no-cache"}
 """Request header: skip the cache lookup (the fresh answer is still stored)."""
 NO_STORE = {"Cache-Control": "no-store"}
 """Request header: neither read nor write the cache."""
+GOAL_OR_INSTRUCTION = "one of instruction and goal_image is needed"
 
 
 class GatewayRequest(Strict):
@@ -57,7 +58,7 @@ class GatewayRequest(Strict):
     @model_validator(mode="after")
     def _goal_or_instruction(self) -> GatewayRequest:
         if self.needs_task_input and not self.instruction.strip() and self.goal_image is None:
-            raise ValueError("one of instruction and goal_image is needed")
+            raise ValueError(GOAL_OR_INSTRUCTION)
         return self
 
 

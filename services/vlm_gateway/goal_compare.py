@@ -2,9 +2,10 @@
 
 Both images are segmented with every colour of the vocabulary (the local backend's colour
 segmenter); each colour seen gets the class the vocabulary's scenes explain best (within one
-scene no two objects share a colour, so a colour names one object). Objects are compared by
+scene no two objects share a colour, so a colour names one object), O_t's depth telling what
+lies flat on the table. Objects are compared by
 their segments only: centres, areas, boxes, and whether the pixels an object leaves show the
-table. No depth is needed (G comes without it).
+table. G comes without depth and needs none.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from services.common.geometry import Camera
 from services.common.problems import ProblemError
 from services.vlm_gateway.rules import REGION_FRACTIONS
 from services.vlm_gateway.scene import GRIPPER, Vocabulary
@@ -35,6 +37,10 @@ class GoalParams:
     """Fingertips within this many of a button's box sizes of its centre press it."""
     table_rgb_tol: float = 24.0
     """RGB distance to the surroundings' median colour under which a pixel shows the table."""
+    flat_m: float = 0.005
+    """Points of an object all this close to the table: it lies flat (a spill, not a block)."""
+    table_z_m: float = 0.0
+    """Height of the table top in the world frame (as ``RuleParams.table_z_m``)."""
     holder_ratio: float = 1.5
     """An object this many times another's size (both sides) can hold it."""
 
@@ -81,6 +87,8 @@ class Comparison:
     goal: dict[str, Seen]
     images: tuple[np.ndarray, np.ndarray]
     params: GoalParams
+    unseen: tuple[str, ...] = ()
+    """Classes of the scene that explains the colours, seen in neither image (hidden)."""
     differs: list[str] = field(default_factory=list)
 
     def moved(self, cls: str) -> bool:
@@ -147,21 +155,25 @@ class Comparison:
         return [c for c in self.vocab.classes if c in seen and c != GRIPPER]
 
 
-def colour_classes(vocab: Vocabulary, seen: set[RGB]) -> dict[RGB, str]:
-    """Class of each seen colour: the vocabulary scene that explains the most seen colours and
-    leaves the fewest of its own unseen (ties: vocabulary order); colours no scene explains get
-    the first class of that colour."""
+def colour_classes(
+    vocab: Vocabulary, seen: set[RGB], lying_flat: frozenset[RGB] = frozenset()
+) -> tuple[dict[RGB, str], tuple[str, ...]]:
+    """Class of each seen colour: the vocabulary scene that explains the most seen colours,
+    then gives the fewest colours ``lying_flat`` on the table a class that is not flat, then
+    leaves the fewest of its own classes unseen (ties: vocabulary order); colours no scene
+    explains get the first class of that colour. Also returns that scene's classes not seen."""
     best: dict[RGB, str] = {}
-    best_score = (0, 0)
+    best_score = (0, 0, 0)
     for members in vocab.tasks.values():
         by_rgb = {vocab.classes[m].rgb: m for m in members}
-        score = (len(seen & by_rgb.keys()), -len(by_rgb.keys() - seen))
+        solid = sum(vocab.classes[by_rgb[k]].shape != "flat" for k in lying_flat & by_rgb.keys())
+        score = (len(seen & by_rgb.keys()), -solid, -len(by_rgb.keys() - seen))
         if score > best_score:
             best, best_score = by_rgb, score
     out = {}
     for rgb in seen:
         out[rgb] = best.get(rgb) or next(n for n, k in vocab.classes.items() if k.rgb == rgb)
-    return out
+    return out, tuple(m for k, m in best.items() if k not in seen)
 
 
 def _segment(seg: ColourSegmenter, image: np.ndarray, reps: tuple[str, ...]) -> dict[RGB, Seen]:
@@ -173,24 +185,51 @@ def _segment(seg: ColourSegmenter, image: np.ndarray, reps: tuple[str, ...]) -> 
     return out
 
 
+def _lying_flat(
+    now: dict[RGB, Seen], depth: np.ndarray | None, camera: Camera | None, p: GoalParams
+) -> frozenset[RGB]:
+    """Colours whose O_t pixels all lie within ``flat_m`` of the table (needs depth)."""
+    if depth is None or camera is None:
+        return frozenset()
+    out = set()
+    for rgb, seen in now.items():
+        vs, us = np.nonzero(seen.mask)
+        d = depth[vs, us]
+        ok = np.isfinite(d) & (d > 0)
+        if ok.sum() < 3:
+            continue
+        z = camera.unproject(np.stack([us[ok], vs[ok]], -1), d[ok])[:, 2]
+        if float(np.percentile(z, 95)) < p.table_z_m + p.flat_m:
+            out.add(rgb)
+    return frozenset(out)
+
+
 def compare(
-    seg: ColourSegmenter, image: np.ndarray, goal: np.ndarray, params: GoalParams | None = None
+    seg: ColourSegmenter,
+    image: np.ndarray,
+    goal: np.ndarray,
+    params: GoalParams | None = None,
+    depth: np.ndarray | None = None,
+    camera: Camera | None = None,
 ) -> Comparison:
-    """Segment both images with every colour of the vocabulary and name what is seen."""
-    vocab = seg.vocab
+    """Segment both images with every colour of the vocabulary and name what is seen (O_t's
+    depth, when sent, tells a spill from a block of the same colour)."""
+    vocab, params = seg.vocab, params or GoalParams()
     if goal.shape != image.shape:
         raise ProblemError(422, f"goal_image is {goal.shape[:2]}, the image {image.shape[:2]}")
     reps = tuple({c.rgb: n for n, c in reversed(vocab.classes.items())}.values())
     now, then = _segment(seg, image, reps), _segment(seg, goal, reps)
     grip = vocab.classes[GRIPPER].rgb
-    names = colour_classes(vocab, (now.keys() | then.keys()) - {grip})
+    flat = _lying_flat(now, depth, camera, params)
+    names, unseen = colour_classes(vocab, (now.keys() | then.keys()) - {grip}, flat)
     names[grip] = GRIPPER
     c = Comparison(
         vocab,
         {names[k]: v for k, v in now.items()},
         {names[k]: v for k, v in then.items()},
         (image, goal),
-        params or GoalParams(),
+        params,
+        unseen,
     )
     for cls in [GRIPPER, *c.objects()]:
         a, b = c.now.get(cls), c.goal.get(cls)

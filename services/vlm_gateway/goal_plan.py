@@ -10,14 +10,17 @@ segmentations are compared. What G shows decides the plan, as the words of an in
   areas (a 3×3 grid of it can hold the object), reach it and push it to the area it is in;
 * a pressable object (shape ``button``) with the fingertips on it in G: press it;
 * a mess (a ``spill`` synonym) gone, or mostly gone, in G: pick the tool (a ``towel``
-  synonym) and wipe it; the tool's own move is part of the wipe;
+  synonym) and wipe it; the tool's own move is part of the wipe. A mess of the scene seen in
+  neither image while the tool differs lies under the tool (or the arm): the wipe goes on;
 * another object seen in O_t and gone from G (not hidden behind the gripper): push it off the
   table.
 
 Objects that take no part are interference (``avoid``). Order: places and area pushes first,
 presses and pushes off the table next, wipes last, because a wipe keeps the tool in the hand.
 Relations O_t already shows are kept (as sub-tasks the rules find done), so the plan stays the
-same while an episode progresses. Images that show no difference at all are refused (422).
+same while an episode progresses. Where only the gripper differs the objects already are as G
+shows them: the plan is one ``reach gripper`` (hold still, clear of the objects). Images that
+show no difference at all are refused (422), as are differences no rule explains.
 """
 
 from __future__ import annotations
@@ -64,12 +67,15 @@ def _tool(c: Comparison) -> str | None:
 def _wipe(c: Comparison) -> list[Goal]:
     tool = _tool(c)
     out = []
-    for m in c.objects():
-        now = c.now.get(m)
-        if tool is None or now is None or not c.has_word(m, MESS_WORDS):
+    for m in [*c.objects(), *c.unseen]:
+        if tool is None or not c.has_word(m, MESS_WORDS):
             continue
-        left = c.goal[m].area if m in c.goal else 0
-        if left < c.params.mess_left * now.area:
+        now = c.now.get(m)
+        if now is None:  # hidden in both: under the tool, if the tool is still on the move
+            wiping = m in c.unseen and tool in c.differs
+        else:
+            wiping = (c.goal[m].area if m in c.goal else 0) < c.params.mess_left * now.area
+        if wiping:
             subtasks = [
                 SubTask(verb="pick", target=tool),
                 SubTask(verb="wipe", target=tool, destination=m),
@@ -185,6 +191,10 @@ def goal_plan(c: Comparison) -> tuple[tuple[str, ...], list[SubTask]]:
             "appeared, disappeared or changed, so there is nothing to do",
         )
     goals = [g for rule in GOAL_RULES.values() for g in rule(c)]
+    if not goals and c.differs == [GRIPPER]:
+        # the objects already are as G shows them (the last block still falling off the
+        # table): hold the gripper, clear of them, rather than refuse an episode about to end
+        goals = [Goal(0, [SubTask(verb="reach", target=GRIPPER)], frozenset())]
     if not goals:
         raise ProblemError(
             422,

@@ -59,15 +59,26 @@ def _from_answer(a: Answer) -> Body:
     return _body(a.result, a.raw, a.model, a.prompt_id, a.prompt_version)
 
 
+GOAL_TASK = (
+    "(none: bring the scene into the state the goal image G shows; find which objects differ "
+    "between O_t and G, where each must go and which comes first)"
+)
+
+
 def prompt_values(gw: Gateway, p: Prepared) -> dict[str, str]:
     """The ``$name`` values every template may use."""
     done = [*p.achieved, *(f"{k}={v}" for k, v in p.hints.items())]
+    goal = ""
+    if p.goal_png:
+        goal = f" The {'second ' if p.image_png else ''}image is the goal image G."
     return {
-        "instruction": p.req.instruction or "(see the goal image)",
-        "goal_sentence": " The second image is the goal image G." if p.goal_png else "",
+        "instruction": p.req.instruction.strip() or GOAL_TASK,
+        "goal_sentence": goal,
         "achieved_sentence": f"Already achieved: {'; '.join(done)}." if done else "",
         "axes": describe_axes(p.camera.world_T_cam if p.camera else None),
-        "image_sentence": "The image shows the scene." if p.image_png else "",
+        "image_sentence": (
+            f"The {'first ' if p.goal_png else ''}image shows the scene O_t." if p.image_png else ""
+        ),
     }
 
 
@@ -89,7 +100,8 @@ def _plan(gw: Gateway, p: Prepared) -> tuple[tuple[str, ...], list[SubTask]]:
         if p.image is None:
             raise ProblemError(422, "a goal image without an instruction needs the image O_t")
         assert p.goal is not None
-        key: tuple[str | None, ...] = ("goal", *(_digest(a) for a in (p.image, p.goal)))
+        arrays = (p.image, p.goal, p.depth)
+        key: tuple[str | None, ...] = ("goal", *(_digest(a) for a in arrays if a is not None))
     else:
         key = (p.req.instruction, p.req.task)
     if key not in gw.plans:  # an episode asks several prompts per step: plan once
@@ -97,7 +109,8 @@ def _plan(gw: Gateway, p: Prepared) -> tuple[tuple[str, ...], list[SubTask]]:
             gw.plans.clear()
         if _goal_only(p):
             assert p.image is not None and p.goal is not None
-            gw.plans[key] = goal_plan(compare(gw.segmenter, p.image, p.goal))
+            seen = compare(gw.segmenter, p.image, p.goal, depth=p.depth, camera=p.camera)
+            gw.plans[key] = goal_plan(seen)
         else:
             task, parsed = parse_instruction(p.req.instruction, gw.vocab, p.req.task)
             gw.plans[key] = (gw.vocab.scene(task), parsed)
