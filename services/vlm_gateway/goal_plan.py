@@ -205,4 +205,5 @@ def goal_plan(c: Comparison) -> tuple[tuple[str, ...], list[SubTask]]:
     used = frozenset().union(*(g.uses for g in goals))
     avoid = [o for o in c.objects() if o not in used]
     subtasks = [t.model_copy(update={"avoid": avoid}) for g in goals for t in g.subtasks]
-    return (GRIPPER, *c.objects()), subtasks
+    hidden = [u for u in c.unseen if u in used]  # planned while out of sight (a spill)
+    return (GRIPPER, *c.objects(), *hidden), subtasks
