@@ -9,7 +9,8 @@ Its ``/v1/decompose`` plan is compared with ``parse_instruction`` of the episode
 (verb, target and destination of every sub-task, in order; target ≥ 95 % per task). Then along
 the scripted expert's rollout (every ``--every`` steps until success; the expert only moves the
 scene, the gateway sees images) the goal plan is checked again, and φC / φs on goal input are
-compared with the same calls on language input (instruction, no goal image).
+compared with the same calls on language input (instruction, no goal image). ``ms p50`` is the
+server-side latency of the first (plan-computing) call per state.
 
 ``--closed-loop N`` also runs φs alone in closed loop (the action each step is μ_VLM of Eq. 2,
 what VLMPC samples around; no candidates, no predictor) on the first N seeds, once on goal
@@ -84,14 +85,16 @@ def key(subtasks: list[dict[str, Any]]) -> Key:
 
 async def state_checks(
     gw: Gateway, obs: Observation, goal: str, instruction: str, want: Key, want_avoid: set[str]
-) -> dict[str, bool]:
+) -> dict[str, Any]:
     """Goal plan == parsed plan; φC and φs on goal input == on language input."""
     base = inputs(obs)
     goal_in = {**base, "goal_image": goal}
     lang_in = {**base, "instruction": instruction}
     status, dec = await ask(gw, "decompose", DecomposeRequest(**goal_in))
     plan_ok = status == 200 and key(dec["result"]["subtasks"]) == want
-    out = {"plan": plan_ok, "refused": status != 200}
+    out: dict[str, Any] = {"plan": plan_ok, "refused": status != 200}
+    if status == 200:  # the first call on this (O_t, G): both segmentations, the comparison
+        out["ms"] = dec["latency_ms"]
     (sg, g), (sl, lang) = [
         await ask(gw, "localize", LocalizeRequest(**x)) for x in (goal_in, lang_in)
     ]
@@ -114,7 +117,7 @@ async def run(seeds: list[int], every: int) -> None:
     print(f"dev seeds {seeds[0]}–{seeds[-1]} (n={len(seeds)}), 128×128, goal input only")
     head = (
         f"{'task':<15}{'plan@start':>12}{'avoid⊇':>8}{'plan@rollout':>14}"
-        f"{'φC agrees':>11}{'φs agrees':>11}{'refused':>9}  failed seeds (start)"
+        f"{'φC agrees':>11}{'φs agrees':>11}{'refused':>9}{'ms p50':>8}  failed seeds (start)"
     )
     print(head)
     start_acc: list[float] = []
@@ -123,6 +126,7 @@ async def run(seeds: list[int], every: int) -> None:
         avoid: list[bool] = []
         along: dict[str, list[bool]] = defaultdict(list)
         failed = []
+        ms: list[float] = []
         for seed in seeds:
             env = make_env(task, seed, (128, 128))
             try:
@@ -142,6 +146,8 @@ async def run(seeds: list[int], every: int) -> None:
                             failed.append(seed)
                     for k in ("plan", "localize", "direction", "refused"):
                         along[k].append(checks[k])
+                    if "ms" in checks:
+                        ms.append(checks["ms"])
                     for _ in range(every):
                         _, _, info = env.act(expert.act())
                         step += 1
@@ -160,7 +166,8 @@ async def run(seeds: list[int], every: int) -> None:
         print(
             f"{task:<15}{pc(start):>12}{pc(avoid):>8}{pc(along['plan']):>14}"
             f"{pc(along['localize']):>11}{pc(along['direction']):>11}"
-            f"{sum(along['refused']):>5}/{len(along['refused']):<3}  {failed}"
+            f"{sum(along['refused']):>5}/{len(along['refused']):<3}"
+            f"{statistics.median(ms) if ms else float('nan'):>8.1f}  {failed}"
         )
     print(
         f"plan accuracy at the first observation: min {100 * min(start_acc):.1f}% over tasks, "
