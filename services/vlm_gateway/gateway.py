@@ -17,6 +17,7 @@ from services.vlm_gateway import handlers
 from services.vlm_gateway.backends import dinox, local, openai, qwen  # noqa: F401
 from services.vlm_gateway.backends.base import BACKENDS, Backend
 from services.vlm_gateway.cache import SingleFlightCache, Store, cache_key
+from services.vlm_gateway.goal_compare import Seen
 from services.vlm_gateway.prepare import key_parts, prepare
 from services.vlm_gateway.reliability import CircuitOpenError, MissingKeyError, UpstreamError
 from services.vlm_gateway.rules import RuleParams
@@ -69,6 +70,7 @@ class Gateway:
         self._backends: dict[str, Backend] = {}
         self.plans: dict[tuple[str | None, ...], tuple[tuple[str, ...], list[SubTask]]] = {}
         self.segmenter = ColourSegmenter(self.vocab)  # goal-image comparison (goal_plan)
+        self.goal_colours: dict[str | None, dict[tuple[int, int, int], Seen]] = {}
         for endpoint in ENDPOINTS:  # fail at start-up on a typo, not at the first request
             self.spec(endpoint, None)
         if settings.fallback_backend:

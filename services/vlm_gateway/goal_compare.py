@@ -176,7 +176,9 @@ def colour_classes(
     return out, tuple(m for k, m in best.items() if k not in seen)
 
 
-def _segment(seg: ColourSegmenter, image: np.ndarray, reps: tuple[str, ...]) -> dict[RGB, Seen]:
+def segment_colours(seg: ColourSegmenter, image: np.ndarray) -> dict[RGB, Seen]:
+    """Every colour of the vocabulary found in ``image`` (one segment per colour)."""
+    reps = tuple({c.rgb: n for n, c in reversed(seg.vocab.classes.items())}.values())
     out = {}
     for name, d in seg.detect(image, reps).items():
         vs, us = np.nonzero(d.mask)
@@ -211,14 +213,16 @@ def compare(
     params: GoalParams | None = None,
     depth: np.ndarray | None = None,
     camera: Camera | None = None,
+    goal_colours: dict[RGB, Seen] | None = None,
 ) -> Comparison:
     """Segment both images with every colour of the vocabulary and name what is seen (O_t's
-    depth, when sent, tells a spill from a block of the same colour)."""
+    depth, when sent, tells a spill from a block of the same colour). ``goal_colours``:
+    :func:`segment_colours` of ``goal`` when already known (G is the same all episode)."""
     vocab, params = seg.vocab, params or GoalParams()
     if goal.shape != image.shape:
         raise ProblemError(422, f"goal_image is {goal.shape[:2]}, the image {image.shape[:2]}")
-    reps = tuple({c.rgb: n for n, c in reversed(vocab.classes.items())}.values())
-    now, then = _segment(seg, image, reps), _segment(seg, goal, reps)
+    now = segment_colours(seg, image)
+    then = segment_colours(seg, goal) if goal_colours is None else goal_colours
     grip = vocab.classes[GRIPPER].rgb
     flat = _lying_flat(now, depth, camera, params)
     names, unseen = colour_classes(vocab, (now.keys() | then.keys()) - {grip}, flat)

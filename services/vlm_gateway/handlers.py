@@ -23,6 +23,7 @@ from services.common.schemas import Box
 from services.vlm_gateway import rules
 from services.vlm_gateway.backends.base import Answer, Located, Prepared
 from services.vlm_gateway.backends.openai import LocalizeOut, NamesOut, OpenAIBackend
+from services.vlm_gateway.goal_compare import segment_colours
 from services.vlm_gateway.goal_plan import compare, goal_plan
 from services.vlm_gateway.prepare import centre_3d, surface_points
 from services.vlm_gateway.prompts import describe_axes
@@ -109,7 +110,14 @@ def _plan(gw: Gateway, p: Prepared) -> tuple[tuple[str, ...], list[SubTask]]:
             gw.plans.clear()
         if _goal_only(p):
             assert p.image is not None and p.goal is not None
-            seen = compare(gw.segmenter, p.image, p.goal, depth=p.depth, camera=p.camera)
+            g = key[2]
+            if g not in gw.goal_colours:  # an episode sends the same G every step
+                if len(gw.goal_colours) > 256:
+                    gw.goal_colours.clear()
+                gw.goal_colours[g] = segment_colours(gw.segmenter, p.goal)
+            seen = compare(
+                gw.segmenter, p.image, p.goal, None, p.depth, p.camera, gw.goal_colours[g]
+            )
             gw.plans[key] = goal_plan(seen)
         else:
             task, parsed = parse_instruction(p.req.instruction, gw.vocab, p.req.task)
