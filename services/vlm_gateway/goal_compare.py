@@ -116,10 +116,10 @@ class Comparison:
         x1, y1, x2, y2 = (int(v) for v in now.box)
         h, w = now.mask.shape
         pad = max(2, (x2 - x1 + y2 - y1) // 4)
+        rows = slice(max(0, y1 - pad), min(h, y2 + pad + 1))
+        cols = slice(max(0, x1 - pad), min(w, x2 + pad + 1))
         ring = np.zeros_like(now.mask)
-        ring[max(0, y1 - pad) : min(h, y2 + pad + 1), max(0, x1 - pad) : min(w, x2 + pad + 1)] = (
-            True
-        )
+        ring[rows, cols] = True
         for seen in self.now.values():
             ring &= ~seen.mask
         if not ring.any():
@@ -134,12 +134,8 @@ class Comparison:
         a, b = self.now.get(cls), self.goal.get(cls)
         if a is None or b is None:
             return True
-        return (
-            a.box[0] <= b.box[2]
-            and b.box[0] <= a.box[2]
-            and a.box[1] <= b.box[3]
-            and (b.box[1] <= a.box[3])
-        )
+        (ax1, ay1, ax2, ay2), (bx1, by1, bx2, by2) = a.box, b.box
+        return ax1 <= bx2 and bx1 <= ax2 and ay1 <= by2 and by1 <= ay2
 
     def occluded(self, cls: str) -> bool:
         """Seen in both images, with a good part of it hidden in G."""
