@@ -8,15 +8,17 @@ the validated ``result`` plus ``raw``, ``backend``, ``model``, ``prompt_id``, ``
 
 from __future__ import annotations
 
-from typing import Any, ClassVar, Literal, TypeVar
+from typing import Annotated, Any, ClassVar, Literal, TypeVar
 
-from pydantic import BaseModel, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from services.common.http import ServiceClient
 from services.common.schemas import Box, Matrix3, Matrix4, NpyB64, PngB64, Strict
 
 Axis = Literal[-1, 0, 1]
-HintValue = bool | int | float | str
+Int64 = Annotated[int, Field(ge=-(2**63), le=2**63 - 1)]
+HintValue = bool | Int64 | float | str
+"""A state hint's value; it is echoed in JSON answers, where integers beyond 64 bits do not go."""
 W_D_LEVELS = (0.0, 0.5, 1.0)
 NO_CACHE = {"Cache-Control": "no-cache"}
 """Request header: skip the cache lookup (the fresh answer is still stored)."""
@@ -25,8 +27,37 @@ NO_STORE = {"Cache-Control": "no-store"}
 GOAL_OR_INSTRUCTION = "one of instruction and goal_image is needed"
 
 
+def _given(field: str, kind: str) -> dict[str, Any]:
+    return {"required": [field], "properties": {field: {"type": kind}}}
+
+
+def _null(*fields: str) -> dict[str, Any]:
+    return {"properties": {f: {"type": "null"} for f in fields}}
+
+
+FIELD_DEPENDENCIES: list[Any] = [
+    # a camera is K and its pose together, or neither
+    {"anyOf": [_null("intrinsics", "world_T_cam"),
+               {"allOf": [_given("intrinsics", "array"), _given("world_T_cam", "array")]}]},
+    # depth is of an image: no depth without one (decompose takes an optional image)
+    {"anyOf": [_null("depth"), _given("image", "string")]},
+]  # fmt: skip
+"""The dependencies between request fields, as JSON Schema, so the OpenAPI document says them."""
+TASK_INPUT: dict[str, Any] = {
+    "anyOf": [
+        {"required": ["instruction"], "properties": {"instruction": {"pattern": "\\S"}}},
+        _given("goal_image", "string"),
+    ]
+}
+"""The paper's prompts need G or L: an instruction that is not blank, or a goal image."""
+
+
 class GatewayRequest(Strict):
     """Fields common to every endpoint: the current observation `O_t` and the task input G ∨ L."""
+
+    model_config = ConfigDict(
+        extra="forbid", json_schema_extra={"allOf": [*FIELD_DEPENDENCIES, TASK_INPUT]}
+    )
 
     image: PngB64 = Field(description="current observation O_t, base64 PNG (RGB)")
     instruction: str = Field(default="", max_length=4000, description="language instruction L")
@@ -79,6 +110,7 @@ class DecomposeRequest(GatewayRequest):
 
 
 class DetectRequest(GatewayRequest):
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"allOf": FIELD_DEPENDENCIES})
     needs_task_input: ClassVar[bool] = False
     prompt: str = Field(
         min_length=1, max_length=1000, description='open-vocabulary phrases, "red cube . blue bowl"'

@@ -24,6 +24,9 @@ from services.common import codecs
 
 ACTION_DIM = 7
 """`[dx, dy, dz, rx, ry, rz, g]` — see :class:`Action`."""
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+"""Actions travel as float32: a larger magnitude would turn into inf on the cast."""
+ActionValue = Annotated[float, Field(ge=-FLOAT32_MAX, le=FLOAT32_MAX)]
 
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 Quat = Annotated[list[float], Field(min_length=4, max_length=4, description="x, y, z, w")]
@@ -52,7 +55,7 @@ class Action(RootModel[list[float]]):
     The simulator clips each action to its per-step limits and workspace and reports the clipping.
     """
 
-    root: list[float] = Field(min_length=ACTION_DIM, max_length=ACTION_DIM)
+    root: list[ActionValue] = Field(min_length=ACTION_DIM, max_length=ACTION_DIM)
 
     @field_validator("root")
     @classmethod
@@ -104,9 +107,12 @@ class Observation(Strict):
 
     @model_validator(mode="after")
     def _rgb_depth_match(self) -> Observation:
+        from services.common.geometry import check_camera
+
         h, w = self.rgb_array().shape[:2]
         if self.depth_array().shape != (h, w):
             raise ValueError("depth must have the same height and width as rgb")
+        check_camera(np.asarray(self.intrinsics), np.asarray(self.world_T_cam), w, h)
         return self
 
 
@@ -149,11 +155,23 @@ class Box(Strict):
 
 
 class TaskSpec(Strict):
-    """What the robot is asked to do: a task family, a language instruction, an optional goal."""
+    """What the robot is asked to do: a language instruction L, a goal image G, or both.
 
-    task: str = Field(min_length=1, max_length=64, description="task family name, e.g. put_in_bowl")
-    instruction: str = Field(min_length=1, max_length=2000)
-    goal_image: PngB64 | None = None
+    A planner given a goal image alone sees no instruction and no task family: the scene's
+    contents come from the images (the evaluation protocol's ``goal`` input).
+    """
+
+    task: str | None = Field(
+        default=None, min_length=1, max_length=64, description="task family, e.g. put_in_bowl"
+    )
+    instruction: str = Field(default="", max_length=2000, description="language instruction L")
+    goal_image: PngB64 | None = Field(default=None, description="goal image G, base64 PNG")
+
+    @model_validator(mode="after")
+    def _an_input(self) -> TaskSpec:
+        if not self.instruction.strip() and self.goal_image is None:
+            raise ValueError("a task needs an instruction or a goal image")
+        return self
 
 
 class Problem(BaseModel):

@@ -58,8 +58,11 @@ class CreateEnvRequest(Strict):
 
 
 class StepInfo(Strict):
-    success: bool
-    interference_moved: bool
+    success: bool = Field(description="task_success and not interference_moved")
+    task_success: bool = Field(description="the task predicate holds")
+    interference_moved: bool = Field(
+        description="an object the task must leave alone moved > 2 cm, toppled or was pressed"
+    )
     subgoals_achieved: int = Field(ge=0)
     subgoals_total: int = Field(ge=1)
     subgoal_progress: float = Field(ge=0.0, le=1.0, description="subgoals_achieved / total")
@@ -195,7 +198,7 @@ class SimClient(ServiceClient):
         )
         n, t = a.shape[:2]
         spec = {"frames": (np.uint8, (n, t, height, width, 3))}
-        return codecs.decode_tensors(r.content, spec)["frames"]
+        return codecs.decode_tensors(r.content, spec, max_bytes=None)["frames"]
 
     async def ground_truth(self, env_id: str) -> GroundTruth:
         r = await self._call("GET", f"/envs/{env_id}/ground_truth")

@@ -25,17 +25,20 @@ show no difference at all are refused (422), as are differences no rule explains
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from services.common.gateway_api import SubTask
+from services.common.geometry import Camera
 from services.common.problems import ProblemError
-from services.vlm_gateway.goal_compare import Comparison, compare
+from services.vlm_gateway.goal_compare import RGB, Comparison, Seen, compare, segment_colours
 from services.vlm_gateway.scene import GRIPPER, MESS_WORDS, OFF_TABLE, TOOL_WORDS
+from services.vlm_gateway.segment import ColourSegmenter
 
-__all__ = ["GOAL_RULES", "compare", "goal_plan"]
+__all__ = ["GOAL_RULES", "GoalPlanner", "compare", "goal_plan"]
 
 
 @dataclass(frozen=True)
@@ -207,3 +210,39 @@ def goal_plan(c: Comparison) -> tuple[tuple[str, ...], list[SubTask]]:
     subtasks = [t.model_copy(update={"avoid": avoid}) for g in goals for t in g.subtasks]
     hidden = [u for u in c.unseen if u in used]  # planned while out of sight (a spill)
     return (GRIPPER, *c.objects(), *hidden), subtasks
+
+
+def _digest(a: np.ndarray) -> str:
+    return hashlib.sha256(np.ascontiguousarray(a).data).hexdigest()
+
+
+@dataclass
+class GoalPlanner:
+    """Goal plans memoised per (O_t, G, depth), since one step asks several prompts, and G's
+    segmentation per goal image, since an episode sends the same G every step."""
+
+    segmenter: ColourSegmenter
+    max_entries: int = 4096
+    plans: dict[tuple[str, ...], tuple[tuple[str, ...], list[SubTask]]] = field(
+        default_factory=dict
+    )
+    goals: dict[str, dict[RGB, Seen]] = field(default_factory=dict)
+
+    def plan(
+        self,
+        image: np.ndarray,
+        goal: np.ndarray,
+        depth: np.ndarray | None = None,
+        camera: Camera | None = None,
+    ) -> tuple[tuple[str, ...], list[SubTask]]:
+        g = _digest(goal)
+        key = (_digest(image), g, _digest(depth) if depth is not None else "-")
+        if key not in self.plans:
+            for memo in (self.plans, self.goals):
+                if len(memo) > self.max_entries:
+                    memo.clear()
+            if g not in self.goals:
+                self.goals[g] = segment_colours(self.segmenter, goal)
+            seen = compare(self.segmenter, image, goal, None, depth, camera, self.goals[g])
+            self.plans[key] = goal_plan(seen)
+        return self.plans[key]

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import re
 from collections.abc import Awaitable, Callable
 from typing import TYPE_CHECKING, Any
@@ -23,8 +22,6 @@ from services.common.schemas import Box
 from services.vlm_gateway import rules
 from services.vlm_gateway.backends.base import Answer, Located, Prepared
 from services.vlm_gateway.backends.openai import LocalizeOut, NamesOut, OpenAIBackend
-from services.vlm_gateway.goal_compare import segment_colours
-from services.vlm_gateway.goal_plan import compare, goal_plan
 from services.vlm_gateway.prepare import centre_3d, surface_points
 from services.vlm_gateway.prompts import describe_axes
 from services.vlm_gateway.rules import RULES_ID, RULES_VERSION
@@ -101,27 +98,13 @@ def _plan(gw: Gateway, p: Prepared) -> tuple[tuple[str, ...], list[SubTask]]:
         if p.image is None:
             raise ProblemError(422, "a goal image without an instruction needs the image O_t")
         assert p.goal is not None
-        arrays = (p.image, p.goal, p.depth)
-        key: tuple[str | None, ...] = ("goal", *(_digest(a) for a in arrays if a is not None))
-    else:
-        key = (p.req.instruction, p.req.task)
-    if key not in gw.plans:  # an episode asks several prompts per step: plan once
+        return gw.goal_planner.plan(p.image, p.goal, p.depth, p.camera)
+    key = (p.req.instruction, p.req.task)
+    if key not in gw.plans:  # an episode repeats its instruction every step: parse it once
         if len(gw.plans) > 4096:
             gw.plans.clear()
-        if _goal_only(p):
-            assert p.image is not None and p.goal is not None
-            g = key[2]
-            if g not in gw.goal_colours:  # an episode sends the same G every step
-                if len(gw.goal_colours) > 256:
-                    gw.goal_colours.clear()
-                gw.goal_colours[g] = segment_colours(gw.segmenter, p.goal)
-            seen = compare(
-                gw.segmenter, p.image, p.goal, None, p.depth, p.camera, gw.goal_colours[g]
-            )
-            gw.plans[key] = goal_plan(seen)
-        else:
-            task, parsed = parse_instruction(p.req.instruction, gw.vocab, p.req.task)
-            gw.plans[key] = (gw.vocab.scene(task), parsed)
+        task, parsed = parse_instruction(p.req.instruction, gw.vocab, p.req.task)
+        gw.plans[key] = (gw.vocab.scene(task), parsed)
     scene, subtasks = gw.plans[key]
     if not subtasks:
         raise ProblemError(
@@ -132,17 +115,17 @@ def _plan(gw: Gateway, p: Prepared) -> tuple[tuple[str, ...], list[SubTask]]:
     return scene, subtasks
 
 
-def _digest(a: np.ndarray) -> str:
-    return hashlib.sha256(np.ascontiguousarray(a).data).hexdigest()
-
-
 def _start_index(gw: Gateway, p: Prepared, subtasks: list[SubTask]) -> int:
     """First sub-task not reported achieved (an index, or "pick peach"-style text)."""
     if p.req.subtask_index is not None:
-        return min(p.req.subtask_index, len(subtasks) - 1)
+        if p.req.subtask_index >= len(subtasks):
+            raise ProblemError(
+                422, f"subtask_index {p.req.subtask_index}: the plan has {len(subtasks)} sub-tasks"
+            )
+        return p.req.subtask_index
     start = 0
     for item in p.achieved:
-        if item.strip().isdigit():
+        if item.strip().isdecimal() and len(item.strip()) < 10:  # int() refuses "²", 5000 digits
             start = max(start, int(item) + 1)
             continue
         cls = gw.vocab.resolve(item, tuple(gw.vocab.classes))
