@@ -8,9 +8,9 @@ the validated ``result`` plus ``raw``, ``backend``, ``model``, ``prompt_id``, ``
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal, TypeVar
+from typing import Annotated, Any, ClassVar, Literal, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from services.common.http import ServiceClient
 from services.common.schemas import Box, Matrix3, Matrix4, NpyB64, PngB64, Strict
@@ -24,6 +24,7 @@ NO_CACHE = {"Cache-Control": "no-cache"}
 """Request header: skip the cache lookup (the fresh answer is still stored)."""
 NO_STORE = {"Cache-Control": "no-store"}
 """Request header: neither read nor write the cache."""
+GOAL_OR_INSTRUCTION = "one of instruction and goal_image is needed"
 
 
 def _given(field: str, kind: str) -> dict[str, Any]:
@@ -42,12 +43,21 @@ FIELD_DEPENDENCIES: list[Any] = [
     {"anyOf": [_null("depth"), _given("image", "string")]},
 ]  # fmt: skip
 """The dependencies between request fields, as JSON Schema, so the OpenAPI document says them."""
+TASK_INPUT: dict[str, Any] = {
+    "anyOf": [
+        {"required": ["instruction"], "properties": {"instruction": {"pattern": "\\S"}}},
+        _given("goal_image", "string"),
+    ]
+}
+"""The paper's prompts need G or L: an instruction that is not blank, or a goal image."""
 
 
 class GatewayRequest(Strict):
     """Fields common to every endpoint: the current observation `O_t` and the task input G ∨ L."""
 
-    model_config = ConfigDict(extra="forbid", json_schema_extra={"allOf": FIELD_DEPENDENCIES})
+    model_config = ConfigDict(
+        extra="forbid", json_schema_extra={"allOf": [*FIELD_DEPENDENCIES, TASK_INPUT]}
+    )
 
     image: PngB64 = Field(description="current observation O_t, base64 PNG (RGB)")
     instruction: str = Field(default="", max_length=4000, description="language instruction L")
@@ -73,6 +83,14 @@ class GatewayRequest(Strict):
     oracle_boxes: dict[str, Box] | None = Field(
         default=None, description="ground-truth boxes by class, used only by the oracle backend"
     )
+    needs_task_input: ClassVar[bool] = True
+    """The paper's prompts need G or L (goal-image episodes send no instruction)."""
+
+    @model_validator(mode="after")
+    def _goal_or_instruction(self) -> GatewayRequest:
+        if self.needs_task_input and not self.instruction.strip() and self.goal_image is None:
+            raise ValueError(GOAL_OR_INSTRUCTION)
+        return self
 
 
 class DirectionRequest(GatewayRequest):
@@ -89,10 +107,11 @@ class SwitchRequest(GatewayRequest):
 
 class DecomposeRequest(GatewayRequest):
     image: PngB64 | None = Field(default=None, description="optional scene image")  # type: ignore[assignment]
-    instruction: str = Field(min_length=1, max_length=4000)
 
 
 class DetectRequest(GatewayRequest):
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"allOf": FIELD_DEPENDENCIES})
+    needs_task_input: ClassVar[bool] = False
     prompt: str = Field(
         min_length=1, max_length=1000, description='open-vocabulary phrases, "red cube . blue bowl"'
     )

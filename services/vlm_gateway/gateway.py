@@ -18,10 +18,12 @@ from services.vlm_gateway import handlers
 from services.vlm_gateway.backends import dinox, local, openai, qwen  # noqa: F401
 from services.vlm_gateway.backends.base import BACKENDS, Backend
 from services.vlm_gateway.cache import SingleFlightCache, Store, cache_key
+from services.vlm_gateway.goal_plan import GoalPlanner
 from services.vlm_gateway.prepare import key_parts, prepare
 from services.vlm_gateway.reliability import CircuitOpenError, MissingKeyError, UpstreamError
 from services.vlm_gateway.rules import RuleParams
 from services.vlm_gateway.scene import Vocabulary
+from services.vlm_gateway.segment import ColourSegmenter
 from services.vlm_gateway.settings import GatewaySettings
 
 
@@ -70,7 +72,8 @@ class Gateway:
         self.vocab = Vocabulary.load(settings.vocabulary_path)
         self.rules = RuleParams()
         self._backends: dict[str, Backend] = {}
-        self.plans: dict[tuple[str, str | None], tuple[str | None, list[SubTask]]] = {}
+        self.plans: dict[tuple[str, str | None], tuple[tuple[str, ...], list[SubTask]]] = {}
+        self.goal_planner = GoalPlanner(ColourSegmenter(self.vocab))
         for endpoint in ENDPOINTS:  # fail at start-up on a typo, not at the first request
             self.spec(endpoint, None)
         if settings.fallback_backend:

@@ -57,15 +57,26 @@ def _from_answer(a: Answer) -> Body:
     return _body(a.result, a.raw, a.model, a.prompt_id, a.prompt_version)
 
 
+GOAL_TASK = (
+    "(none: bring the scene into the state the goal image G shows; find which objects differ "
+    "between O_t and G, where each must go and which comes first)"
+)
+
+
 def prompt_values(gw: Gateway, p: Prepared) -> dict[str, str]:
     """The ``$name`` values every template may use."""
     done = [*p.achieved, *(f"{k}={v}" for k, v in p.hints.items())]
+    goal = ""
+    if p.goal_png:
+        goal = f" The {'second ' if p.image_png else ''}image is the goal image G."
     return {
-        "instruction": p.req.instruction or "(see the goal image)",
-        "goal_sentence": " The second image is the goal image G." if p.goal_png else "",
+        "instruction": p.req.instruction.strip() or GOAL_TASK,
+        "goal_sentence": goal,
         "achieved_sentence": f"Already achieved: {'; '.join(done)}." if done else "",
         "axes": describe_axes(p.camera.world_T_cam if p.camera else None),
-        "image_sentence": "The image shows the scene." if p.image_png else "",
+        "image_sentence": (
+            f"The {'first ' if p.goal_png else ''}image shows the scene O_t." if p.image_png else ""
+        ),
     }
 
 
@@ -76,20 +87,32 @@ def display(gw: Gateway, cls: str) -> str:
     return max(gw.vocab.classes[cls].synonyms, key=len)
 
 
-def _plan(gw: Gateway, p: Prepared) -> tuple[str | None, list[SubTask]]:
+def _goal_only(p: Prepared) -> bool:
+    return p.goal is not None and not p.req.instruction.strip()
+
+
+def _plan(gw: Gateway, p: Prepared) -> tuple[tuple[str, ...], list[SubTask]]:
+    """The scene's classes (gripper first) and the ordered sub-tasks: parsed from the
+    instruction, or, with a goal image and no instruction, found by comparing O_t with G."""
+    if _goal_only(p):
+        if p.image is None:
+            raise ProblemError(422, "a goal image without an instruction needs the image O_t")
+        assert p.goal is not None
+        return gw.goal_planner.plan(p.image, p.goal, p.depth, p.camera)
     key = (p.req.instruction, p.req.task)
     if key not in gw.plans:  # an episode repeats its instruction every step: parse it once
         if len(gw.plans) > 4096:
             gw.plans.clear()
-        gw.plans[key] = parse_instruction(p.req.instruction, gw.vocab, p.req.task)
-    task, subtasks = gw.plans[key]
+        task, parsed = parse_instruction(p.req.instruction, gw.vocab, p.req.task)
+        gw.plans[key] = (gw.vocab.scene(task), parsed)
+    scene, subtasks = gw.plans[key]
     if not subtasks:
         raise ProblemError(
             422,
             "the instruction names no object of the scene vocabulary "
             f"({', '.join(c for c in gw.vocab.classes if c != GRIPPER)})",
         )
-    return task, subtasks
+    return scene, subtasks
 
 
 def _start_index(gw: Gateway, p: Prepared, subtasks: list[SubTask]) -> int:
@@ -160,8 +183,7 @@ def _region_centres(state: rules.SceneState, subtasks: list[SubTask], p: Prepare
 async def _rules_localize(
     gw: Gateway, spec: Spec, p: Prepared
 ) -> tuple[LocalizeResult, Located, rules.SceneState]:
-    task, subtasks = _plan(gw, p)
-    scene = gw.vocab.scene(task)
+    scene, subtasks = _plan(gw, p)
     involved = {GRIPPER} | {
         n.partition(":")[0]
         for t in subtasks
@@ -294,8 +316,13 @@ async def switch(gw: Gateway, spec: Spec, p: Prepared) -> Body:
     """φD (Eq. 14): w_D."""
     if spec.reasoner is not None:
         return _from_answer(await gw.backend(spec.reasoner).ask("switch", p, prompt_values(gw, p)))
-    if p.goal is not None and not parse_instruction(p.req.instruction, gw.vocab, p.req.task)[1]:
-        w, why, model = 1.0, "goal image only: the pixel cost is the one guide", "rules"
+    said = p.req.instruction.strip()
+    if p.goal is not None and said and not parse_instruction(said, gw.vocab, p.req.task)[1]:
+        w, why, model = (
+            1.0,
+            "the instruction names nothing: the goal image is the one guide",
+            "rules",
+        )
     else:
         loc_result, loc, _ = await _rules_localize(gw, spec, p)
         _, subtasks = _plan(gw, p)
@@ -315,7 +342,8 @@ async def decompose(gw: Gateway, spec: Spec, p: Prepared) -> Body:
         )
     _, subtasks = _plan(gw, p)
     result = DecomposeResult(subtasks=subtasks)
-    return _body(result, result.model_dump_json(), "instruction-parser", RULES_ID, RULES_VERSION)
+    model = "goal-image-comparison" if _goal_only(p) else "instruction-parser"
+    return _body(result, result.model_dump_json(), model, RULES_ID, RULES_VERSION)
 
 
 @handler("detect")
