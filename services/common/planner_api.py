@@ -29,8 +29,8 @@ METHOD_INPUTS: dict[str, tuple[TaskInput, ...]] = {
     "vlmpc-pd": ("goal",),  # the pixel cost alone needs a goal image
     "vlmpc-vs": ("language", "goal"),
     "vlmpc-oracle": ("language", "goal"),
-    "traj-vlmpc": ("language",),  # sub-tasks come from decomposing the instruction
-    "traj-straight": ("language",),  # Traj-VLMPC with only the straight segment
+    "traj-vlmpc": ("language", "goal"),  # sub-tasks: the instruction's, or O_t against G
+    "traj-straight": ("language", "goal"),  # Traj-VLMPC with only the straight segment
 }
 """The task inputs each registered method accepts (episode creation refuses the others)."""
 

@@ -98,7 +98,7 @@ async def test_inputs_a_method_does_not_take_are_refused_at_creation(
     stack: tuple[PlannerClient, Recording, SimClient],
 ) -> None:
     pc, _, _ = stack
-    for method, task_input in (("vlmpc-pd", "language"), ("traj-vlmpc", "goal")):
+    for method, task_input in (("vlmpc-pd", "language"),):
         with pytest.raises(PlannerError) as e:
             await pc.create_episode(
                 EpisodeCreate(task="push_button", method=method, task_input=task_input)  # type: ignore[arg-type]

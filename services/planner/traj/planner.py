@@ -112,8 +112,14 @@ class TrajVLMPC:
         self, ctx: EpisodeContext, timings: dict[str, float], answers: dict[str, Any]
     ) -> list[SubTask]:
         if "subtasks" not in ctx.state:
-            req = DecomposeRequest(
-                instruction=ctx.task.instruction, task=ctx.task.task, image=ctx.observation.rgb
+            req = DecomposeRequest(  # goal input: the sub-tasks come from comparing O_t with G
+                instruction=ctx.task.instruction,
+                task=ctx.task.task,
+                image=ctx.observation.rgb,
+                goal_image=ctx.task.goal_image,
+                depth=ctx.observation.depth,
+                intrinsics=ctx.observation.intrinsics,
+                world_T_cam=ctx.observation.world_T_cam,
             )
             ans = await call("gateway.decompose", ctx.clients.gateway.decompose(req), timings)
             answers["decompose"] = _meta(ans)
