@@ -4,7 +4,7 @@ Endpoints (see docs/sim.md): ``GET /tasks``, ``POST /envs``, ``GET /envs/{id}``,
 ``POST /envs/{id}/step``, ``GET /envs/{id}/observation``, ``GET /envs/{id}/goal``,
 ``POST /envs/{id}/snapshot``, ``POST /envs/{id}/restore``, ``POST /envs/{id}/rollout``
 (binary ``.npz`` in and out), ``GET /envs/{id}/ground_truth`` (evaluation only),
-``DELETE /envs/{id}``.
+``DELETE /envs/{id}``, ``DELETE /envs?owner=NAME`` (every env of one owner).
 """
 
 from __future__ import annotations
@@ -19,6 +19,9 @@ from services.common.http import ServiceClient
 from services.common.schemas import ACTION_DIM, Action, Box, Observation, Strict, TaskSpec, Vec3
 
 MAX_SIDE_PX = 512
+OWNER_CHARS = "A-Za-z0-9._:@-"  # a host name and port fit; nothing to escape in a URL
+OWNER_PATTERN = rf"^[{OWNER_CHARS}]{{1,128}}$"
+OWNER_DESCRIPTION = "who created the env (a planner's PLANNER_INSTANCE), so it can free them all"
 
 
 class ActionLimits(Strict):
@@ -55,6 +58,7 @@ class CreateEnvRequest(Strict):
     seed: int = Field(default=0, ge=0, le=2**31 - 1)
     width: int = Field(default=128, ge=8, le=MAX_SIDE_PX)
     height: int = Field(default=128, ge=8, le=MAX_SIDE_PX)
+    owner: str | None = Field(default=None, pattern=OWNER_PATTERN, description=OWNER_DESCRIPTION)
 
 
 class StepInfo(Strict):
@@ -94,6 +98,13 @@ class EnvStatus(Strict):
     done: bool
     info: StepInfo
     snapshots: int
+    owner: str | None = Field(default=None, description=OWNER_DESCRIPTION)
+
+
+class EnvsFreed(Strict):
+    owner: str
+    freed: int = Field(ge=0, description="how many environments were deleted")
+    env_ids: list[str] = Field(description="the deleted environments")
 
 
 class StepRequest(Strict):
@@ -145,10 +156,15 @@ class SimClient(ServiceClient):
         return TasksResponse.model_validate((await self._call("GET", "/tasks")).json())
 
     async def create(
-        self, task: str, seed: int = 0, width: int = 128, height: int = 128
+        self,
+        task: str,
+        seed: int = 0,
+        width: int = 128,
+        height: int = 128,
+        owner: str | None = None,
     ) -> EnvCreated:
-        req = CreateEnvRequest(task=task, seed=seed, width=width, height=height)
-        r = await self._call("POST", "/envs", json=req.model_dump())
+        req = CreateEnvRequest(task=task, seed=seed, width=width, height=height, owner=owner)
+        r = await self._call("POST", "/envs", json=req.model_dump(exclude_none=True))
         return EnvCreated.model_validate(r.json())
 
     async def status(self, env_id: str) -> EnvStatus:
@@ -206,3 +222,8 @@ class SimClient(ServiceClient):
 
     async def delete(self, env_id: str) -> None:
         await self._call("DELETE", f"/envs/{env_id}")
+
+    async def delete_owned(self, owner: str) -> EnvsFreed:
+        """Delete every environment created with ``owner``."""
+        r = await self._call("DELETE", "/envs", params={"owner": owner})
+        return EnvsFreed.model_validate(r.json())

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import importlib
 import importlib.util
 import logging
@@ -19,7 +20,7 @@ from services.common.settings import ServiceURLs
 from services.common.sim_api import SimClient
 from services.planner import vlmpc  # noqa: F401 - registers vlmpc and its ablations
 from services.planner.base import PLANNERS, Clients
-from services.planner.deps import DependencyError
+from services.planner.deps import DependencyError, call
 from services.planner.episodes import EpisodeConflict, EpisodeStore
 from services.planner.routes import router
 from services.planner.settings import PlannerSettings
@@ -44,6 +45,22 @@ def _predictor_client(url: str, settings: PlannerSettings) -> object | None:
     return client
 
 
+async def free_lost_envs(sim: SimClient, owner: str, timeout_s: float) -> None:
+    """Delete the sim envs of ``owner`` that a killed predecessor left: this process holds none.
+
+    Called before serving; a sim that is down, slow or refuses only costs a log line (its idle
+    eviction remains), never the planner's start, and delays it by ``timeout_s`` at most.
+    """
+    try:
+        async with asyncio.timeout(timeout_s):  # the client's retries could wait longer
+            freed = await call("sim", sim.delete_owned(owner))
+    except (DependencyError, ValueError, TimeoutError) as e:  # ValueError: not an EnvsFreed
+        log.warning("could not free the sim envs of %s: %r", owner, e)
+        return
+    if freed.freed:
+        log.info("freed %d sim envs left by %s", freed.freed, owner, extra={"envs": freed.env_ids})
+
+
 def create_app(settings: PlannerSettings | None = None, clients: Clients | None = None) -> FastAPI:
     settings = settings or PlannerSettings()
     # small tensors: OpenMP threads only spin against the predictor and sim on a shared CPU
@@ -62,6 +79,7 @@ def create_app(settings: PlannerSettings | None = None, clients: Clients | None 
             )
         else:
             app.state.clients = clients
+        await free_lost_envs(app.state.clients.sim, settings.instance, settings.sim_timeout_s)
         try:
             yield
         finally:

@@ -30,7 +30,9 @@ from services.planner.render import draw_boxes, encode_gif
 from services.planner.settings import PlannerSettings
 from services.planner.traj.config import TrajConfig
 
-PARAMS_FORBIDDEN = {"host", "port", "log_level", "runs_dir", "max_episodes", "default_method"}
+PARAMS_FORBIDDEN = {
+    "host", "port", "instance", "log_level", "runs_dir", "max_episodes", "default_method"
+}  # fmt: skip
 
 
 class EpisodeConflict(Exception):
@@ -152,7 +154,8 @@ class EpisodeStore:
         make_planner(req.method, settings)  # KeyError (unknown method) before a sim env exists
         check_task_input(req)
         try:
-            created = await call("sim", clients.sim.create(req.task, seed=req.seed))
+            sim = clients.sim.create(req.task, seed=req.seed, owner=self.settings.instance)
+            created = await call("sim", sim)
         except DependencyError as e:
             if e.status == 502:  # the sim rejected the task or seed: the caller's mistake
                 raise ValueError(e.detail) from e

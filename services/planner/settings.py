@@ -6,19 +6,27 @@ where one is given and a CPU-sized value otherwise (N = 64, T = 5 instead of the
 
 from __future__ import annotations
 
+import socket
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, Self
 
-from pydantic import Field
+from pydantic import Field, model_validator
 from pydantic_settings import SettingsConfigDict
 
 from services.common.settings import ServiceSettings
+from services.common.sim_api import OWNER_CHARS
 
 
 class PlannerSettings(ServiceSettings):
     model_config = SettingsConfigDict(env_prefix="PLANNER_", extra="ignore")
 
     port: int = 8000
+    instance: str = Field(
+        default="",
+        pattern=rf"^[{OWNER_CHARS}]{{0,128}}$",
+        description="owner name of this planner's sim envs, stable across restarts; "
+        "empty: <hostname>:<port>",
+    )
     runs_dir: Path = Field(default=Path("runs"), description="episode outputs (trace, GIF)")
     default_method: str = "vlmpc"
     max_episodes: int = Field(default=64, ge=1, description="live episodes kept in memory")
@@ -80,3 +88,10 @@ class PlannerSettings(ServiceSettings):
         default_factory=dict,
         description="Traj-VLMPC overrides of TrajConfig fields; per request as params traj_<field>",
     )
+
+    @model_validator(mode="after")
+    def _default_instance(self) -> Self:
+        # the same name after a restart on the same host and port: its lost envs can be freed
+        if not self.instance:
+            self.instance = f"{socket.gethostname()[:100]}:{self.port}"
+        return self

@@ -13,9 +13,12 @@ from services.common.problems import ProblemError
 from services.common.schemas import ACTION_DIM, Observation, TaskSpec
 from services.common.sim_api import (
     MAX_SIDE_PX,
+    OWNER_DESCRIPTION,
+    OWNER_PATTERN,
     ActionLimits,
     CreateEnvRequest,
     EnvCreated,
+    EnvsFreed,
     EnvStatus,
     GroundTruth,
     RestoreRequest,
@@ -103,6 +106,7 @@ async def create_env(
         raise ProblemError(422, f"unknown task {req.task!r}; known: {', '.join(TASKS)}")
     try:
         env_id, _ = await store.create(
+            owner=req.owner,
             task=req.task,
             seed=req.seed,
             image_size=(req.width, req.height),
@@ -129,7 +133,8 @@ async def create_env(
 
 @router.get("/envs/{env_id}")
 async def get_env(env_id: str, store: StoreDep) -> EnvStatus:
-    """Task, seed, image size, step counter and the current success / progress flags."""
+    """Task, seed, owner, image size, step counter and the current success / progress flags."""
+    entry = store.get_or_none(env_id)  # None: run() answers the 404
 
     def status(env: SimEnv) -> EnvStatus:
         info = env.info()
@@ -146,6 +151,7 @@ async def get_env(env_id: str, store: StoreDep) -> EnvStatus:
             done=bool(info["task_success"]) or env.step_count >= env.step_limit,
             info=step_info(info),
             snapshots=env.snapshot_count(),
+            owner=entry.owner if entry else None,
         )
 
     out: EnvStatus = await run(store, env_id, status)
@@ -286,6 +292,16 @@ async def ground_truth(env_id: str, store: StoreDep) -> GroundTruth:
 
     out: GroundTruth = await run(store, env_id, truth)
     return out
+
+
+@router.delete("/envs")
+async def delete_owned_envs(
+    store: StoreDep,
+    owner: Annotated[str, Query(pattern=OWNER_PATTERN, description=OWNER_DESCRIPTION)],
+) -> EnvsFreed:
+    """Close every environment created with this ``owner`` (a client that restarted)."""
+    env_ids = await store.delete_owned(owner)
+    return EnvsFreed(owner=owner, freed=len(env_ids), env_ids=env_ids)
 
 
 @router.delete("/envs/{env_id}", status_code=204, response_class=Response)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import secrets
 import time
 from collections.abc import Callable
@@ -28,6 +29,7 @@ class TooManyEnvs(RuntimeError):
 class Entry:
     env: SimEnv
     lock: asyncio.Lock = field(default_factory=asyncio.Lock)
+    owner: str | None = None
     closed: bool = False
     last_used_s: float = field(default_factory=time.monotonic)
 
@@ -59,7 +61,7 @@ class EnvStore:
             await self.delete(env_id)
         return stale
 
-    async def create(self, **kw: Any) -> tuple[str, Entry]:
+    async def create(self, owner: str | None = None, **kw: Any) -> tuple[str, Entry]:
         if len(self.entries) + self._reserved >= self.max_envs:
             await self.evict_idle()
         if len(self.entries) + self._reserved >= self.max_envs:
@@ -73,7 +75,7 @@ class EnvStore:
         finally:
             self._reserved -= 1
         env_id = secrets.token_hex(8)
-        entry = Entry(env)
+        entry = Entry(env, owner=owner)
         self.entries[env_id] = entry
         return env_id, entry
 
@@ -105,6 +107,15 @@ class EnvStore:
             entry.closed = True
             self.entries.pop(env_id, None)
             await anyio.to_thread.run_sync(entry.env.close)
+
+    async def delete_owned(self, owner: str) -> list[str]:
+        """Delete every env of ``owner`` (a client that restarted frees what it lost track of)."""
+        freed = []
+        for env_id in [k for k, e in self.entries.items() if e.owner == owner]:
+            with contextlib.suppress(EnvNotFound):  # deleted meanwhile by a DELETE /envs/{id}
+                await self.delete(env_id)
+                freed.append(env_id)
+        return freed
 
     async def close_all(self) -> None:
         for env_id in list(self.entries):

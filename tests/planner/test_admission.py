@@ -1,9 +1,10 @@
 """What could never step is refused at creation; a lost sim env ends its episode; a planner
-shutting down frees its sim envs."""
+shutting down frees its sim envs, and one restarted after a kill frees those it lost."""
 
 from __future__ import annotations
 
 import json
+import logging
 from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
@@ -14,7 +15,9 @@ import pytest
 
 from services.common.planner_api import EpisodeCreate, PlannerError
 from services.common.predictor_api import PredictorClient
+from services.common.sim_api import SimClient
 from services.planner.app import create_app
+from services.planner.base import Clients
 from services.planner.settings import PlannerSettings
 from services.predictor import checkpoint
 from services.predictor.app import create_app as create_predictor_app
@@ -113,6 +116,52 @@ async def test_shutdown_frees_the_sim_envs_of_running_episodes(
             env_id = r.json()["env_id"]
             assert (await local_stack.sim.status(env_id)).step == 0
     assert local_stack.sim_app.state.store.get_or_none(env_id) is None
+
+
+async def test_a_restarted_planner_frees_the_envs_its_killed_predecessor_left(
+    local_stack: LocalStack, tmp_path: Path
+) -> None:
+    sim, store = local_stack.sim, local_stack.sim_app.state.store
+    settings = PlannerSettings(runs_dir=tmp_path / "a", instance="planner-x:8000")
+    killed = create_app(settings, local_stack.clients)
+    life = killed.router.lifespan_context(killed)
+    await life.__aenter__()
+    transport = httpx.ASGITransport(killed)
+    async with httpx.AsyncClient(transport=transport, base_url="http://planner") as c:
+        body = {"task": "push_button", "method": "vlmpc-oracle",
+                "params": {"num_samples": 4, "horizon": 2}}  # fmt: skip
+        lost = []
+        for seed in (1, 2):
+            r = await c.post("/episodes", json={**body, "seed": seed})
+            assert r.status_code == 201, r.text
+            lost.append(r.json()["env_id"])
+    assert {(await sim.status(e)).owner for e in lost} == {"planner-x:8000"}
+    kept = (await sim.create("push_button", seed=3, owner="planner-y:8000")).env_id
+    # the first planner is killed: its lifespan never exits, so it never frees its envs
+    restarted = create_app(
+        settings.model_copy(update={"runs_dir": tmp_path / "b"}), local_stack.clients
+    )
+    async with restarted.router.lifespan_context(restarted):
+        assert all(store.get_or_none(e) is None for e in lost)
+        assert (await sim.status(kept)).owner == "planner-y:8000"
+    await sim.delete(kept)
+    killed.state.store.episodes.clear()  # a killed process remembers nothing: only tidy up
+    await life.__aexit__(None, None, None)
+
+
+async def test_a_planner_starts_when_the_sim_is_down(
+    local_stack: LocalStack, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    dead = SimClient("http://127.0.0.1:18433", timeout_s=2.0, retries=0)  # nobody listens
+    clients = Clients(sim=dead, gateway=local_stack.gateway)
+    app = create_app(PlannerSettings(runs_dir=tmp_path / "runs", instance="planner-z:1"), clients)
+    with caplog.at_level(logging.WARNING, logger="services.planner.app"):
+        async with app.router.lifespan_context(app):
+            transport = httpx.ASGITransport(app)
+            async with httpx.AsyncClient(transport=transport, base_url="http://planner") as c:
+                assert (await c.get("/healthz")).status_code == 200
+    assert any("could not free the sim envs of planner-z:1" in r.message for r in caplog.records)
+    await dead.aclose()
 
 
 async def test_plan_with_garbage_intrinsics_is_422(local_stack: LocalStack) -> None:

@@ -204,6 +204,36 @@ def test_deleted_env_is_gone(client: TestClient) -> None:
     problem(client.get(f"/envs/{eid['env_id']}"), 404)
 
 
+def test_delete_by_owner_frees_only_that_owners_envs() -> None:
+    with TestClient(create_app(SimSettings(max_envs=4))) as client:
+        _owners(client)
+
+
+def _owners(client: TestClient) -> None:
+    def create(owner: str | None) -> str:
+        body = {"task": "push_button", "width": 16, "height": 16}
+        r = client.post("/envs", json=body if owner is None else {**body, "owner": owner})
+        assert r.status_code == 201, r.text
+        return str(r.json()["env_id"])
+
+    a1, a2, other = create("planner-a:8000"), create("planner-a:8000"), create("planner-b:8000")
+    assert client.get(f"/envs/{a1}").json()["owner"] == "planner-a:8000"
+    r = client.delete("/envs", params={"owner": "planner-a:8000"})
+    assert r.status_code == 200, r.text
+    assert r.json() == {"owner": "planner-a:8000", "freed": 2, "env_ids": [a1, a2]}
+    problem(client.get(f"/envs/{a1}"), 404)
+    problem(client.get(f"/envs/{a2}"), 404)
+    assert client.get(f"/envs/{other}").json()["owner"] == "planner-b:8000"
+    nobody = create(None)
+    assert client.get(f"/envs/{nobody}").json()["owner"] is None
+    again = client.delete("/envs", params={"owner": "planner-a:8000"}).json()
+    assert again == {"owner": "planner-a:8000", "freed": 0, "env_ids": []}
+    assert client.get(f"/envs/{nobody}").status_code == 200
+    problem(client.delete("/envs"), 422)  # no owner: never "delete everything"
+    problem(client.delete("/envs", params={"owner": "a b/../c"}), 422)
+    problem(client.post("/envs", json={"task": "push_button", "owner": ""}), 422)
+
+
 def test_metrics_count_steps(client: TestClient, env_id: str) -> None:
     client.post(f"/envs/{env_id}/step", json={"action": [0] * 7})
     text = client.get("/metrics").text
