@@ -84,6 +84,8 @@ services:
       <<: *urls
       PLANNER_PORT: "8000"
       PLANNER_RUNS_DIR: /runs
+      # stable across re-created containers: a restarted planner frees the sim envs it lost
+      PLANNER_INSTANCE: planner
     volumes:
       - runs:/runs
     depends_on:

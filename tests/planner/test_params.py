@@ -24,6 +24,7 @@ def test_traj_params_reach_the_traj_planner_and_leave_the_base_untouched() -> No
         ({"traj_params": {}}, "not accepted: traj_params"),
         ({"traj_n_trajectories": 0}, "n_trajectories"),
         ({"runs_dir": "/"}, "not accepted: runs_dir"),
+        ({"instance": "other:1"}, "not accepted: instance"),
     ],
 )
 def test_bad_params_are_refused(params: dict[str, object], message: str) -> None:
