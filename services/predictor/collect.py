@@ -1,6 +1,6 @@
 """Collect training episodes for DMVFN-Act from the simulator core (no HTTP).
 
-``python -m services.predictor.collect --out data/episodes --seeds 0:40`` records, for every task
+``python -m services.predictor.collect --out data/episodes --seeds 10000:10040`` records, for every task
 and seed, one episode per behaviour policy: the scripted expert with noise, an exploratory random
 walk of the end effector with gripper toggles, and a mix of the two. Each episode is a fixed
 number of steps at the predictor's resolution; a shard (one ``.npz`` per task and seed block)
@@ -171,7 +171,9 @@ def main(argv: list[str] | None = None) -> None:
 
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--out", type=Path, default=Path("data/episodes"))
-    p.add_argument("--seeds", default="0:40", help="seed range START:STOP (held-out: 1000:1010)")
+    p.add_argument(
+        "--seeds", default="10000:10040", help="START:STOP, train seeds (held-out: dev 1000:1005)"
+    )
     p.add_argument("--tasks", default="all", help="comma-separated task names, or all")
     p.add_argument("--steps", type=int, default=32, help="actions per episode")
     p.add_argument("--size", type=int, default=64, help="image side in pixels")
