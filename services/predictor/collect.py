@@ -1,10 +1,10 @@
 """Collect training episodes for DMVFN-Act from the simulator core (no HTTP).
 
 ``python -m services.predictor.collect --out data/episodes --seeds 10000:10040`` (train seeds)
-records, for every task and seed, one episode per behaviour policy: the scripted expert with noise, an exploratory random
-walk of the end effector with gripper toggles, and a mix of the two. Each episode is a fixed
-number of steps at the predictor's resolution; a shard (one ``.npz`` per task and seed block)
-holds
+records, for every task and seed, one episode per behaviour policy: the scripted expert with
+noise, an exploratory random walk of the end effector with gripper toggles, and a mix of the
+two. Each episode is a fixed number of steps at the predictor's resolution; a shard (one
+``.npz`` per task and seed block) holds
 
 * ``frames``  uint8   [E, L+1, H, W, 3]  O_0 … O_L
 * ``actions`` float32 [E, L, 7]          a_1 … a_L as commanded (a_k moves O_{k-1} → O_k)
