@@ -20,7 +20,8 @@ Obs = dict[str, np.ndarray]
 
 
 def gym_id(task: str) -> str:
-    return "vlmpc/" + "".join(part.capitalize() for part in task.split("_")) + "-v0"
+    parts = task.replace("+", "_").split("_")  # put_in_bowl+obstacles → PutInBowlObstacles
+    return "vlmpc/" + "".join(part.capitalize() for part in parts) + "-v0"
 
 
 class VlmpcEnv(gym.Env[Obs, np.ndarray]):

@@ -94,6 +94,10 @@ class World:
         self.bodies[name] = uid
         return uid
 
+    def remove(self, name: str) -> None:
+        """Take body ``name`` out of the world (a layout that is thrown away and drawn again)."""
+        self.client.removeBody(self.bodies.pop(name))
+
     def load_urdf(self, name: str, path: str, **kw: Any) -> int:
         return self.add(name, self.client.loadURDF(path, **kw))
 

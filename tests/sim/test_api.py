@@ -51,7 +51,8 @@ def problem(r: object, status: int) -> dict[str, object]:
 def test_tasks_lists_families_instructions_and_limits(client: TestClient) -> None:
     body = TasksResponse.model_validate(client.get("/tasks").json())
     names = [t.name for t in body.tasks]
-    assert names[0] == "push_button" and len(names) == 6
+    assert names[0] == "push_button" and len(names) == 10
+    assert "put_in_bowl+obstacles" in names
     bowl = next(t for t in body.tasks if t.name == "put_in_bowl")
     assert bowl.classes == ["cube", "bowl", "gripper"] and bowl.subgoals == 2
     assert any("bowl" in t for t in bowl.instruction_templates)

@@ -26,7 +26,7 @@ def actions(seed: int, n: int) -> np.ndarray:
     return a
 
 
-def test_registry_has_the_six_task_families() -> None:
+def test_registry_has_the_six_task_families_then_the_obstructed_variants() -> None:
     assert list(TASKS) == [
         "push_button",
         "push_off_table",
@@ -34,6 +34,10 @@ def test_registry_has_the_six_task_families() -> None:
         "move_to_area",
         "wipe_spill",
         "long_horizon",
+        "push_button+obstacles",
+        "put_in_bowl+obstacles",
+        "wipe_spill+obstacles",
+        "long_horizon+obstacles",
     ]
 
 

@@ -56,11 +56,15 @@ def test_parser_reads_avoid_clauses() -> None:
 
 def test_parser_understands_every_sim_instruction_template() -> None:
     for name, task in TASKS.items():
+        obstacles = getattr(task, "obstacles", ())
         for template in task.templates:
             text = template.replace("{c}", "green").format(area="top right corner")
+            if obstacles:  # the obstructed variants name what stands in the way
+                text += " without touching the " + " or the ".join(obstacles)
             got, subtasks = parse_instruction(text, VOCAB)
             assert got == name, text
             assert subtasks, text
+            assert all(set(obstacles) <= set(s.avoid) for s in subtasks), text
 
 
 def test_segmentation_matches_sim_ground_truth() -> None:

@@ -3,6 +3,7 @@
 from services.sim.tasks import (  # noqa: F401 - imported for registration
     long_horizon,
     move_to_area,
+    obstructed,
     push_button,
     push_off_table,
     put_in_bowl,
@@ -17,6 +18,10 @@ ORDER = (
     "move_to_area",
     "wipe_spill",
     "long_horizon",
+    *(
+        f"{t}{obstructed.SUFFIX}"
+        for t in ("push_button", "put_in_bowl", "wipe_spill", "long_horizon")
+    ),
 )
 for _name in ORDER:  # the paper's order, whatever the import order was
     TASKS[_name] = TASKS.pop(_name)

@@ -22,6 +22,7 @@ CAP_TOP_M = 2 * HOUSING_HALF_M[2] + 2 * CAP_HALF_H_M
 class PushButton(Task):
     name = "push_button"
     step_limit = 40
+    ROW_X_M = (0.48, 0.62)  # where the row of buttons stands along x
     templates = (
         "push the {c} button",
         "press the {c} button",
@@ -32,7 +33,7 @@ class PushButton(Task):
     def build(self) -> None:
         c = self.world.client
         slots = np.array([-0.16, 0.0, 0.16])[self.rng.permutation(3)]
-        x0 = self.rng.uniform(0.48, 0.62)
+        x0 = self.rng.uniform(*self.ROW_X_M)
         for col, y in zip(COLOURS, slots, strict=True):
             pos = [x0 + self.rng.uniform(-0.04, 0.04), y + self.rng.uniform(-0.02, 0.02), 0.0]
             self._button(f"{col}_button", pos, c)

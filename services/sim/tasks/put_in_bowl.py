@@ -30,6 +30,9 @@ class PutInBowl(Task):
     name = "put_in_bowl"
     n_subgoals = 2
     step_limit = 80
+    BOWL_XY_M = ((0.45, 0.65), (-0.22, 0.22))  # where the bowl and the cube are drawn from
+    CUBE_XY_M = ((0.4, 0.68), (-0.25, 0.25))
+    APART_M = 0.2
     templates = (
         "put the cube in the bowl",
         "place the orange cube into the blue bowl",
@@ -38,8 +41,8 @@ class PutInBowl(Task):
     )
 
     def build(self) -> None:
-        bowl = sample_xy(self.rng, (0.45, 0.65), (-0.22, 0.22))
-        cube = sample_xy(self.rng, (0.4, 0.68), (-0.25, 0.25), [(bowl, 0.2)])
+        bowl = sample_xy(self.rng, *self.BOWL_XY_M)
+        cube = sample_xy(self.rng, *self.CUBE_XY_M, [(bowl, self.APART_M)])
         yaw = self.rng.uniform(-0.5, 0.5)
         self.world.create(
             "bowl",
