@@ -1,0 +1,54 @@
+"""Interference objects grown by what the end-effector point takes with it (a departure from §4.2).
+
+The paper's value map scores the end-effector *point*: an object costs only where the point
+comes near it. The hand is not a point. Tool down, with the fingers along the world y axis, the
+Panda's hand and wrist reach ±11 cm along y and ±4.5 cm along x from the fingertip point, from
+3.6 cm above it upward; the fingers ±7 cm along y, from 1.1 cm below it; a held object hangs
+below the fingertips by what was measured when it was picked. So a tall object is in the way of
+the end-effector point wherever one of these parts would overlap it: each object becomes up to
+three boxes (the Minkowski sum of its extent with each part's footprint, cut at the height below
+which that part would touch it), and the value map's interference term is summed over them.
+Only the free moves (hover, carry) are planned with the grown boxes: the contact phases (descend,
+push, press, sweep, lower, lift) go where the skill puts them, next to what they touch, and a
+margin the size of the hand would push them off their line.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+HAND_HALF_M = np.array([0.045, 0.11])  # hand and wrist around the fingertip point (x, y)
+HAND_ABOVE_M = 0.036  # the hand's underside above the fingertip point
+FINGERS_HALF_M = np.array([0.015, 0.07])  # the open fingers (x, y)
+FINGERS_BELOW_M = 0.011  # the fingertips' lowest point below the fingertip point
+TRANSIT_PHASES = frozenset({"hover", "carry"})
+
+
+@dataclass(frozen=True)
+class Held:
+    """What the closed hand carries: its half extent and how far its bottom hangs below the
+    fingertip point (the skills' ``tool_half_m`` and ``hang_m``)."""
+
+    half_m: np.ndarray  # (3,)
+    hang_m: float
+
+
+def grown(
+    lo: np.ndarray, hi: np.ndarray, held: Held | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Objects' extents (K, 3) → the end-effector point's keep-out boxes (≤ 3K, 3)."""
+    lo, hi = np.asarray(lo, float).reshape(-1, 3), np.asarray(hi, float).reshape(-1, 3)
+    parts = [(HAND_HALF_M, -HAND_ABOVE_M), (FINGERS_HALF_M, FINGERS_BELOW_M)]
+    if held is not None:
+        parts.append((np.asarray(held.half_m, float)[:2], float(held.hang_m)))
+    out_lo, out_hi = [], []
+    for half, below in parts:
+        top = hi[:, 2] + below  # the point lower than this puts the part into the object
+        keep = top > lo[:, 2]
+        glo = np.column_stack([lo[:, :2] - half, lo[:, 2]])[keep]
+        ghi = np.column_stack([hi[:, :2] + half, top])[keep]
+        out_lo.append(glo)
+        out_hi.append(ghi)
+    return np.concatenate(out_lo).reshape(-1, 3), np.concatenate(out_hi).reshape(-1, 3)
