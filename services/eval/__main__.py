@@ -30,13 +30,18 @@ from services.eval.matrix import (
     build_matrix,
     parse_names,
     parse_seeds,
+    parse_tasks,
 )
 
 
 def _matrix_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--name", required=True, help="run folder under --runs-dir")
     p.add_argument("--runs-dir", type=Path, default=Path("runs"))
-    p.add_argument("--tasks", default="all", help=f"comma list or 'all' ({', '.join(TASKS)})")
+    p.add_argument(
+        "--tasks",
+        default="all",
+        help=f"comma list, 'all' ({', '.join(TASKS)}) or 'obstructed' (their +obstacles variants)",
+    )
     p.add_argument("--methods", default="all", help=f"comma list or 'all' ({', '.join(METHODS)})")
     p.add_argument("--inputs", default="language", help="language, goal, or both: 'all'")
     p.add_argument(
@@ -80,7 +85,7 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         keys = build_matrix(
-            parse_names(args.tasks, TASKS, "task"),
+            parse_tasks(args.tasks),
             parse_names(args.methods, METHODS, "method"),
             parse_names(args.inputs, INPUTS, "task input"),
             parse_seeds(args.seeds),

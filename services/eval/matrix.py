@@ -19,6 +19,11 @@ TASKS = (
     "wipe_spill",
     "long_horizon",
 )
+OBSTRUCTED = tuple(
+    f"{t}+obstacles" for t in ("push_button", "put_in_bowl", "wipe_spill", "long_horizon")
+)
+"""The obstructed variants (docs/sim.md): not in ``all``; ``--tasks obstructed`` or by name."""
+KNOWN_TASKS = TASKS + OBSTRUCTED
 METHODS = (
     "vlmpc",
     "vlmpc-prior",
@@ -75,6 +80,12 @@ def parse_seeds(spec: str) -> list[int]:
     if not seeds:
         raise ValueError("no seeds given")
     return sorted(seeds)
+
+
+def parse_tasks(spec: str) -> list[str]:
+    """``all`` (the six families), ``obstructed`` (their variants) or a comma list of either."""
+    named = {"all": TASKS, "obstructed": OBSTRUCTED}
+    return list(named[spec]) if spec in named else parse_names(spec, KNOWN_TASKS, "task")
 
 
 def parse_names(spec: str, allowed: tuple[str, ...], what: str) -> list[str]:

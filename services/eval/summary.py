@@ -7,7 +7,8 @@ from pathlib import Path
 from typing import Any
 
 from services.common.seeds import split_of
-from services.eval.matrix import BASELINES, METHODS, TASKS, RunDir
+from services.eval.matrix import BASELINES, METHODS, RunDir
+from services.eval.matrix import KNOWN_TASKS as TASKS
 from services.eval.report import (
     Cell,
     aggregate,

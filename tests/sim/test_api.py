@@ -74,6 +74,18 @@ def test_create_returns_spec_goal_and_first_observation(client: TestClient, env_
     assert client.delete(f"/envs/{created.env_id}").status_code == 204
 
 
+def test_create_an_obstructed_variant_by_its_task_name(client: TestClient, env_id: str) -> None:
+    r = client.post("/envs", json={"task": "push_button+obstacles", "seed": 4, "width": 32})
+    created = EnvCreated.model_validate(r.json())
+    assert created.task.task == "push_button+obstacles" and created.step_limit == 70
+    assert created.task.instruction.endswith("without touching the vase")
+    env = client.get(f"/envs/{created.env_id}").json()
+    assert env["task"] == "push_button+obstacles" and env["seed"] == 4
+    truth = client.get(f"/envs/{created.env_id}/ground_truth").json()
+    assert "vase" in truth["boxes"] and truth["positions_m"]["vase"][2] > 0.07
+    assert client.delete(f"/envs/{created.env_id}").status_code == 204
+
+
 def test_create_rejects_bad_requests(client: TestClient) -> None:
     assert "unknown task" in str(problem(client.post("/envs", json={"task": "fly"}), 422)["detail"])
     problem(client.post("/envs", json={"task": "push_button", "width": 4}), 422)
