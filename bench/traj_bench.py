@@ -28,20 +28,25 @@ from services.common.gateway_api import GatewayClient
 from services.common.schemas import TaskSpec
 from services.planner.base import Clients, EpisodeContext
 from services.planner.settings import PlannerSettings
+from services.planner.traj.clearance import Held, grown
 from services.planner.traj.config import TrajConfig
 from services.planner.traj.plan import make_grid, plan_trajectory
 from services.planner.traj.planner import TrajVLMPC
 
 TASKS = ("push_button", "push_off_table", "put_in_bowl", "move_to_area", "wipe_spill",
          "long_horizon")  # fmt: skip
+# the obstructed variants run by name: --tasks put_in_bowl+obstacles
 
 
 def timing_bench(repeats: int, j: int, n_t: int, voxels: int, refine: int) -> None:
     cfg = TrajConfig(n_trajectories=j, n_points=n_t, voxels=voxels, refine_passes=refine)
     grid = make_grid(cfg)
     p0, p1 = np.array([0.35, -0.2, 0.25]), np.array([0.65, 0.2, 0.05])
-    lo = np.array([[0.48, -0.03, 0.0], [0.55, 0.1, 0.0]])
-    hi = np.array([[0.52, 0.03, 0.12], [0.6, 0.15, 0.05]])
+    # an obstructed carry: a vase and a carton (tall, as in the +obstacles tasks) and a low
+    # block, each grown by the hand, the fingers and the held cube (clearance.py): 9 boxes
+    lo = np.array([[0.48, -0.03, 0.0], [0.55, 0.1, 0.0], [0.4, 0.05, 0.0]])
+    hi = np.array([[0.54, 0.03, 0.23], [0.61, 0.16, 0.2], [0.44, 0.09, 0.05]])
+    lo, hi = grown(lo, hi, Held(np.array([0.02, 0.02, 0.02]), 0.04))
     plan_trajectory(p0, p1, lo, hi, cfg, seed=0, grid=grid)  # warm-up
     rows: dict[str, list[float]] = {
         "value_map_ms": [],
@@ -57,7 +62,8 @@ def timing_bench(repeats: int, j: int, n_t: int, voxels: int, refine: int) -> No
             rows[key].append(r.timings_ms[key])
     print(
         f"\nplanning iteration, J={j}, N_T={n_t}, map {voxels}³, {refine} refinement pass(es) "
-        f"(+{refine * j} candidates), {repeats} runs, torch threads={torch.get_num_threads()}"
+        f"(+{refine * j} candidates), {len(lo)} interference boxes, {repeats} runs, "
+        f"torch threads={torch.get_num_threads()}"
     )
     for key, vals in rows.items():
         a = np.asarray(vals)
