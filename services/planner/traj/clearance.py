@@ -52,3 +52,34 @@ def grown(
         out_lo.append(glo)
         out_hi.append(ghi)
     return np.concatenate(out_lo).reshape(-1, 3), np.concatenate(out_hi).reshape(-1, 3)
+
+
+def clear_of_goal(
+    lo: np.ndarray, hi: np.ndarray, goal: np.ndarray, margin_m: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Grown boxes pulled back to ``margin_m`` from the sub-goal, each on its cheapest side.
+
+    A grown box's tail must not cover the sub-goal itself: the hand has to get there (the skill
+    put the goal where the fingers work), and with a fixed number of points per candidate a
+    costly neighbourhood of the goal is cheapest when the candidate is long — the loitering
+    that ΣV rewards. Boxes that cannot give way on any side keep their extent."""
+    lo, hi = np.array(lo, float).reshape(-1, 3), np.array(hi, float).reshape(-1, 3)
+    g = np.asarray(goal, float)
+    for k in range(len(lo)):
+        gap = np.maximum(np.maximum(lo[k] - g, g - hi[k]), 0.0)
+        if float(np.linalg.norm(gap)) >= margin_m:
+            continue
+        # moving the face toward the goal on axis a, from below (lo) or from above (hi)
+        need_lo = g + margin_m - lo[k]  # lo' = g + margin (box beyond the goal)
+        need_hi = hi[k] - (g - margin_m)  # hi' = g − margin (box before the goal)
+        cost = np.concatenate([need_lo, need_hi])
+        ok = np.concatenate([g + margin_m < hi[k], g - margin_m > lo[k]])
+        if not ok.any():
+            continue
+        j = int(np.argmin(np.where(ok, cost, np.inf)))
+        a = j % 3
+        if j < 3:
+            lo[k, a] = g[a] + margin_m
+        else:
+            hi[k, a] = g[a] - margin_m
+    return lo, hi

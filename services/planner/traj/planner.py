@@ -25,7 +25,7 @@ from services.planner.base import EpisodeContext, StepDecision, register_planner
 from services.planner.decision import decision_record
 from services.planner.deps import call
 from services.planner.settings import PlannerSettings
-from services.planner.traj.clearance import TRANSIT_PHASES, Held, grown
+from services.planner.traj.clearance import TRANSIT_PHASES, Held, clear_of_goal, grown
 from services.planner.traj.config import TrajConfig
 from services.planner.traj.controller import (
     Current,
@@ -82,7 +82,10 @@ def ordered_overlays(boxes: dict[str, Box], cur: Current | Missing | None) -> li
 
 
 def obstacles_for(
-    objects: dict[str, GroundedObject], cur: Current, memory: dict[str, Any] | None = None
+    objects: dict[str, GroundedObject],
+    cur: Current,
+    memory: dict[str, Any] | None = None,
+    goal_margin_m: float = 0.06,
 ) -> tuple[list[str], np.ndarray, np.ndarray]:
     """Interference objects I_t of this phase: every other object, minus the ones it handles,
     each grown by the hand's, the fingers' and the held object's footprint (``clearance``)."""
@@ -97,8 +100,9 @@ def obstacles_for(
     names = [n for n in objects if n not in skip or n in ph.avoid_also]
     lo = np.array([objects[n].lo for n in names]).reshape(-1, 3)
     hi = np.array([objects[n].hi for n in names]).reshape(-1, 3)
-    if ph.name in TRANSIT_PHASES:  # free moves; contact phases keep the paper's extents
-        lo, hi = grown(lo, hi, held)
+    if ph.name in TRANSIT_PHASES and ph.target is not None:  # free moves; contact phases keep
+        lo, hi = grown(lo, hi, held)  # the paper's extents
+        lo, hi = clear_of_goal(lo, hi, ph.target, goal_margin_m)
     return names, lo, hi
 
 
@@ -222,7 +226,7 @@ class TrajVLMPC:
             trace["event"] = "close" if cur.phase.grip >= 0.5 else "open"
             return self._finish(actions.tolist(), trace, timings, t_start, overlays)
         goal = cur.phase.target
-        names, lo, hi = obstacles_for(objects, cur, prog["memory"])
+        names, lo, hi = obstacles_for(objects, cur, prog["memory"], 2 * cfg.sigma_i_m)
         seed = cfg.seed + ctx.seed
         vertical = cur.phase.name in VERTICAL_PHASES
         scale = cfg.vertical_sigma_scale if vertical else 1.0

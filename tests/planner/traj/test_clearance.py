@@ -10,6 +10,7 @@ from services.planner.traj.clearance import (
     HAND_ABOVE_M,
     HAND_HALF_M,
     Held,
+    clear_of_goal,
     grown,
 )
 from services.planner.traj.config import TrajConfig
@@ -48,3 +49,13 @@ def test_the_search_clears_what_the_straight_segment_runs_into() -> None:
     r = plan_trajectory(p0, p1, lo, hi, cfg, seed=3)
     assert r.best != 0  # not the straight candidate
     assert not _inside(r.best_points, lo, hi)
+
+
+def test_grown_boxes_give_way_to_the_sub_goal_on_their_cheapest_side() -> None:
+    lo, hi = grown(VASE_LO, VASE_HI)  # hand box reaches y 0.14, up to z 0.184
+    goal = np.array([0.55, 0.16, 0.14])  # 2 cm beyond it in y, below its top
+    clo, chi = clear_of_goal(lo, hi, goal, 0.06)
+    assert chi[0, 1] == goal[1] - 0.06  # pulled back along y (cheaper than lowering its top)
+    assert chi[0, 2] == hi[0, 2] and np.array_equal(clo[0], lo[0])
+    far = np.array([0.9, 0.4, 0.3])
+    assert np.array_equal(clear_of_goal(lo, hi, far, 0.06)[1], hi)  # far goals change nothing
