@@ -114,8 +114,13 @@ class Obstructed(Task):
 
     def build(self) -> None:
         for _ in range(MAX_LAYOUTS):
-            super().build()
-            if self._place_obstacles():
+            try:
+                super().build()
+            except RuntimeError:  # the base task's own sampling ran out: draw again
+                built = False
+            else:
+                built = True
+            if built and self._place_obstacles():
                 names = " or the ".join(self.world_name(n) for n in self.obstacles)
                 joint = (
                     " or touching the "
