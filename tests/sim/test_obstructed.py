@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from services.sim.core import TASKS, make_env
-from services.sim.tasks.obstructed import PATHS, VARIANTS
+from services.sim.tasks.obstacle_paths import PATHS
+from services.sim.tasks.obstructed import VARIANTS
 from services.vlm_gateway.scene import Vocabulary, parse_instruction
 
 SIZE = (64, 64)

@@ -20,12 +20,12 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from services.sim.robot import HOME_M
 from services.sim.tasks.base import DOWN_ROT, TASKS, VOCABULARY, Task, Waypoint, colour
-from services.sim.tasks.long_horizon import PEACH_RADIUS_M, LongHorizon
-from services.sim.tasks.push_button import CAP_TOP_M, PushButton
-from services.sim.tasks.put_in_bowl import BOWL_WALL_H_M, CUBE_HALF_M, PutInBowl
-from services.sim.tasks.wipe_spill import CARRY_Z_M, TOWEL_HALF_M, WipeSpill
+from services.sim.tasks.long_horizon import LongHorizon
+from services.sim.tasks.obstacle_paths import HOME, PATHS, Path, xyz
+from services.sim.tasks.push_button import PushButton
+from services.sim.tasks.put_in_bowl import PutInBowl
+from services.sim.tasks.wipe_spill import TOWEL_HALF_M, WipeSpill
 from services.sim.world import box, cylinder
 
 SUFFIX = "+obstacles"
@@ -37,59 +37,10 @@ CLEAR_M = 0.02  # beyond the hand's footprint wherever it comes down, and around
 ABOVE_PATH_M = (0.03, 0.05)  # an obstacle's top this far above the straight path where it crosses
 HEIGHT_M = (0.15, 0.27)
 SAFE_ABOVE_M = 0.09  # the expert crosses this high over the tallest obstacle (held objects hang)
-HOVER_M = 0.10  # the planner's hover height above a target (its approach_height_m)
 TABLE_XY_M = ((0.3, 0.8), (-0.3, 0.3))  # where an obstacle may stand (in view, in reach)
 MAX_LAYOUTS = 3000
 FOREARM_M, FOREARM_HALF_M = 0.12, 0.05  # the forearm's shadow behind a lowered hand (length, half)
 MIN_VISIBLE = 0.5  # an object keeps at least this fraction of its pixels after the obstacles
-
-
-def _xyz(p: np.ndarray, z: float) -> np.ndarray:
-    return np.array([float(p[0]), float(p[1]), float(z)])
-
-
-Path = tuple[np.ndarray, np.ndarray]
-PATHS: dict[str, Callable[[Any], list[Path]]] = {}
-"""Base task → the straight paths of its plan (start, end) in the world, from ground truth."""
-
-
-def paths(base: str) -> Callable[[Callable[[Any], list[Path]]], Callable[[Any], list[Path]]]:
-    def register(fn: Callable[[Any], list[Path]]) -> Callable[[Any], list[Path]]:
-        PATHS[base] = fn
-        return fn
-
-    return register
-
-
-HOME = np.asarray(HOME_M, float)
-
-
-@paths("put_in_bowl")
-def _put_in_bowl(t: Any) -> list[Path]:
-    cube, bowl = t.world.position("cube"), t.world.position("bowl")
-    above = 2 * CUBE_HALF_M + HOVER_M
-    place = BOWL_WALL_H_M + 2 * CUBE_HALF_M + HOVER_M
-    return [(HOME, _xyz(cube, above)), (_xyz(cube, above), _xyz(bowl, place))]
-
-
-@paths("push_button")
-def _push_button(t: Any) -> list[Path]:
-    cap = t.world.position(f"{t.target}_button")
-    return [(HOME, _xyz(cap, CAP_TOP_M + 0.6 * HOVER_M))]
-
-
-@paths("wipe_spill")
-def _wipe_spill(t: Any) -> list[Path]:
-    towel, (sx, sy) = t.world.position("towel"), t.spill.center
-    start = np.array([sx, sy - t.spill.half_extent_m()[1] - TOWEL_HALF_M[1] - 0.02, CARRY_Z_M])
-    return [(HOME, _xyz(towel, 2 * TOWEL_HALF_M[2] + HOVER_M)), (_xyz(towel, CARRY_Z_M), start)]
-
-
-@paths("long_horizon")
-def _long_horizon(t: Any) -> list[Path]:
-    peach, plate = t.world.position("peach"), t.world.position("plate")
-    above = 2 * PEACH_RADIUS_M + HOVER_M
-    return [(HOME, _xyz(peach, above)), (_xyz(peach, above), _xyz(plate, above))]
 
 
 def under_forearm(xy: np.ndarray, hand: np.ndarray) -> bool:
@@ -225,7 +176,7 @@ class Obstructed(Task):
         try:
             for xy in down:  # the hand at its lowest: the arm is at its lowest too
                 for _ in range(2):
-                    for j, q in enumerate(self.robot.ik(_xyz(xy, 0.02), DOWN_ROT)):
+                    for j, q in enumerate(self.robot.ik(xyz(xy, 0.02), DOWN_ROT)):
                         c.resetJointState(uid, j, q)
                 if c.getClosestPoints(uid, self.world.uid(name), CLEAR_M):
                     return False
@@ -298,7 +249,7 @@ class Obstructed(Task):
                 stage.append(0 if self.crosses(ee, goal) else 2)
                 start.append(ee.copy())
             safe = self.safe_z()
-            points = [_xyz(start[0], safe), _xyz(goal, safe)]
+            points = [xyz(start[0], safe), xyz(goal, safe)]
             while stage[0] < 2:
                 p = points[stage[0]]
                 if float(np.linalg.norm(p - ee)) > 0.02:
