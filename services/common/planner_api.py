@@ -29,8 +29,8 @@ METHOD_INPUTS: dict[str, tuple[TaskInput, ...]] = {
     "vlmpc-pd": ("goal",),  # the pixel cost alone needs a goal image
     "vlmpc-vs": ("language", "goal"),
     "vlmpc-oracle": ("language", "goal"),
-    "traj-vlmpc": ("language",),  # sub-tasks come from decomposing the instruction
-    "traj-straight": ("language",),  # Traj-VLMPC with only the straight segment
+    "traj-vlmpc": ("language", "goal"),  # sub-tasks: the instruction's, or O_t against G
+    "traj-straight": ("language", "goal"),  # Traj-VLMPC with only the straight segment
 }
 """The task inputs each registered method accepts (episode creation refuses the others)."""
 
@@ -109,6 +109,9 @@ class EpisodeStatus(Strict):
     max_steps: int
     interference_moved: bool | None = None
     last_timings: Timings | None = None
+    reason: str | None = Field(
+        default=None, description="why a failed episode ended early (e.g. its sim env was lost)"
+    )
     outputs: str = Field(description="folder of this episode's trace.json and video.gif")
 
 

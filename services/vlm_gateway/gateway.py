@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -17,10 +18,12 @@ from services.vlm_gateway import handlers
 from services.vlm_gateway.backends import dinox, local, openai, qwen  # noqa: F401
 from services.vlm_gateway.backends.base import BACKENDS, Backend
 from services.vlm_gateway.cache import SingleFlightCache, Store, cache_key
+from services.vlm_gateway.goal_plan import GoalPlanner
 from services.vlm_gateway.prepare import key_parts, prepare
 from services.vlm_gateway.reliability import CircuitOpenError, MissingKeyError, UpstreamError
 from services.vlm_gateway.rules import RuleParams
 from services.vlm_gateway.scene import Vocabulary
+from services.vlm_gateway.segment import ColourSegmenter
 from services.vlm_gateway.settings import GatewaySettings
 
 
@@ -38,7 +41,10 @@ class GatewayMetrics:
         self.hits = m.counter("gateway_cache_hits", "answers served from the cache", ["endpoint"])
         self.misses = m.counter("gateway_cache_misses", "answers computed", ["endpoint"])
         self.cache_errors = m.counter(
-            "gateway_cache_errors", "Redis failures (served uncached)", ["op"]
+            "gateway_cache_errors", "Redis failures (each starts a bypass)", ["op"]
+        )
+        self.cache_bypassed = m.counter(
+            "gateway_cache_bypassed", "Redis operations skipped during a bypass", ["op"]
         )
         self.upstream_calls = m.counter(
             "gateway_upstream_calls", "HTTP calls to upstream APIs", ["backend", "outcome"]
@@ -66,7 +72,8 @@ class Gateway:
         self.vocab = Vocabulary.load(settings.vocabulary_path)
         self.rules = RuleParams()
         self._backends: dict[str, Backend] = {}
-        self.plans: dict[tuple[str, str | None], tuple[str | None, list[SubTask]]] = {}
+        self.plans: dict[tuple[str, str | None], tuple[tuple[str, ...], list[SubTask]]] = {}
+        self.goal_planner = GoalPlanner(ColourSegmenter(self.vocab))
         for endpoint in ENDPOINTS:  # fail at start-up on a typo, not at the first request
             self.spec(endpoint, None)
         if settings.fallback_backend:
@@ -143,7 +150,9 @@ class Gateway:
             value, hit = await self.cache.get_or_compute(key, compute, read=read, write=write)
         except UpstreamError as e:
             self.metrics.errors.labels(endpoint, e.kind).inc()
-            headers = {"Retry-After": f"{e.retry_after_s:.0f}"} if e.retry_after_s else None
+            wait = e.retry_after_s
+            retry = wait is not None and e.status == 503
+            headers = {"Retry-After": str(max(1, math.ceil(wait or 0)))} if retry else None
             raise ProblemError(
                 e.status, e.detail, type_=f"urn:vlmgw:upstream:{e.kind}", headers=headers
             ) from e
