@@ -32,7 +32,8 @@ def test_seed_and_name_parsing() -> None:
     # a method runs only on the task inputs it takes
     keys = build_matrix(["a"], ["vlmpc-pd", "traj-vlmpc", "vlmpc"], ["language", "goal"], [0])
     assert {(k.method, k.task_input) for k in keys} == {
-        ("vlmpc-pd", "goal"), ("traj-vlmpc", "language"), ("vlmpc", "language"), ("vlmpc", "goal")
+        ("vlmpc-pd", "goal"), ("traj-vlmpc", "language"), ("traj-vlmpc", "goal"),
+        ("vlmpc", "language"), ("vlmpc", "goal")
     }  # fmt: skip
 
 

@@ -37,8 +37,10 @@ def test_distance_to_go_falls_along_expert_rollouts(task: str) -> None:
         assert info["success"] is True
         assert d[0] > 0.15 and d[-1] == 0.0, (task, seed, d[0], d[-1])
         gained = d[:-WINDOW] - d[WINDOW:]  # progress over each window of T steps
-        # the expert's detours (lifting, backing off after a release) cost a few centimetres
-        assert gained.min() > -0.05, (task, seed, gained.min())
+        # the expert's detours (lifting, backing off after a release) cost a few centimetres;
+        # in the +obstacles variants it also climbs over a tall obstacle the measure ignores
+        detour = 0.05 + (0.05 if task.endswith("+obstacles") else 0.0)
+        assert gained.min() > -detour, (task, seed, gained.min())
         assert (gained > -0.005).mean() >= 0.8, (task, seed, np.round(gained, 3))
         assert gained.mean() > 0.0
 
