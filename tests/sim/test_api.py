@@ -51,7 +51,8 @@ def problem(r: object, status: int) -> dict[str, object]:
 def test_tasks_lists_families_instructions_and_limits(client: TestClient) -> None:
     body = TasksResponse.model_validate(client.get("/tasks").json())
     names = [t.name for t in body.tasks]
-    assert names[0] == "push_button" and len(names) == 6
+    assert names[0] == "push_button" and len(names) == 10
+    assert "put_in_bowl+obstacles" in names
     bowl = next(t for t in body.tasks if t.name == "put_in_bowl")
     assert bowl.classes == ["cube", "bowl", "gripper"] and bowl.subgoals == 2
     assert any("bowl" in t for t in bowl.instruction_templates)
@@ -70,6 +71,18 @@ def test_create_returns_spec_goal_and_first_observation(client: TestClient, env_
     goal = codecs.decode_png(created.task.goal_image)
     assert goal.shape == (24, 32, 3)
     assert not np.array_equal(goal, created.observation.rgb_array())
+    assert client.delete(f"/envs/{created.env_id}").status_code == 204
+
+
+def test_create_an_obstructed_variant_by_its_task_name(client: TestClient, env_id: str) -> None:
+    r = client.post("/envs", json={"task": "push_button+obstacles", "seed": 4, "width": 32})
+    created = EnvCreated.model_validate(r.json())
+    assert created.task.task == "push_button+obstacles" and created.step_limit == 70
+    assert created.task.instruction.endswith("without touching the vase")
+    env = client.get(f"/envs/{created.env_id}").json()
+    assert env["task"] == "push_button+obstacles" and env["seed"] == 4
+    truth = client.get(f"/envs/{created.env_id}/ground_truth").json()
+    assert "vase" in truth["boxes"] and truth["positions_m"]["vase"][2] > 0.07
     assert client.delete(f"/envs/{created.env_id}").status_code == 204
 
 
