@@ -9,7 +9,7 @@ from typing import Any
 
 import orjson
 
-from services.common.gateway_api import ENDPOINTS, GatewayRequest, SubTask
+from services.common.gateway_api import ENDPOINTS, GatewayRequest
 from services.common.problems import ProblemError
 from services.common.service import ServiceMetrics
 from services.vlm_gateway import handlers
@@ -19,6 +19,7 @@ from services.vlm_gateway.backends import dinox, local, openai, qwen  # noqa: F4
 from services.vlm_gateway.backends.base import BACKENDS, Backend
 from services.vlm_gateway.cache import SingleFlightCache, Store, cache_key
 from services.vlm_gateway.goal_plan import GoalPlanner
+from services.vlm_gateway.parser import Parse
 from services.vlm_gateway.prepare import key_parts, prepare
 from services.vlm_gateway.reliability import CircuitOpenError, MissingKeyError, UpstreamError
 from services.vlm_gateway.rules import RuleParams
@@ -72,7 +73,7 @@ class Gateway:
         self.vocab = Vocabulary.load(settings.vocabulary_path)
         self.rules = RuleParams()
         self._backends: dict[str, Backend] = {}
-        self.plans: dict[tuple[str, str | None], tuple[tuple[str, ...], list[SubTask]]] = {}
+        self.plans: dict[tuple[str, str | None], tuple[tuple[str, ...], Parse]] = {}
         self.goal_planner = GoalPlanner(ColourSegmenter(self.vocab))
         for endpoint in ENDPOINTS:  # fail at start-up on a typo, not at the first request
             self.spec(endpoint, None)

@@ -22,6 +22,7 @@ from services.common.schemas import Box
 from services.vlm_gateway import rules
 from services.vlm_gateway.backends.base import Answer, Located, Prepared
 from services.vlm_gateway.backends.openai import LocalizeOut, NamesOut, OpenAIBackend
+from services.vlm_gateway.parser import parse
 from services.vlm_gateway.prepare import centre_3d, surface_points
 from services.vlm_gateway.prompts import describe_axes
 from services.vlm_gateway.rules import RULES_ID, RULES_VERSION
@@ -103,16 +104,19 @@ def _plan(gw: Gateway, p: Prepared) -> tuple[tuple[str, ...], list[SubTask]]:
     if key not in gw.plans:  # an episode repeats its instruction every step: parse it once
         if len(gw.plans) > 4096:
             gw.plans.clear()
-        task, parsed = parse_instruction(p.req.instruction, gw.vocab, p.req.task)
-        gw.plans[key] = (gw.vocab.scene(task), parsed)
-    scene, subtasks = gw.plans[key]
-    if not subtasks:
+        parsed = parse(p.req.instruction, gw.vocab, p.req.task)
+        gw.plans[key] = (gw.vocab.scene(parsed.task), parsed)
+    scene, parsed = gw.plans[key]
+    if parsed.refusal is not None and parsed.refusal.kind == "nothing":
         raise ProblemError(
             422,
             "the instruction names no object of the scene vocabulary "
             f"({', '.join(c for c in gw.vocab.classes if c != GRIPPER)})",
+            refusal="nothing",
         )
-    return scene, subtasks
+    if parsed.refusal is not None:  # never a guessed plan: say what could not be grounded
+        raise ProblemError(422, str(parsed.refusal), refusal=parsed.refusal.kind)
+    return scene, parsed.subtasks
 
 
 def _start_index(gw: Gateway, p: Prepared, subtasks: list[SubTask]) -> int:
@@ -342,8 +346,14 @@ async def decompose(gw: Gateway, spec: Spec, p: Prepared) -> Body:
         )
     _, subtasks = _plan(gw, p)
     result = DecomposeResult(subtasks=subtasks)
-    model = "goal-image-comparison" if _goal_only(p) else "instruction-parser"
-    return _body(result, result.model_dump_json(), model, RULES_ID, RULES_VERSION)
+    if _goal_only(p):
+        return _body(
+            result, result.model_dump_json(), "goal-image-comparison", RULES_ID, RULES_VERSION
+        )
+    # the raw answer carries each sub-task's confidence (the result keeps the shared schema)
+    confidence = gw.plans[(p.req.instruction, p.req.task)][1].confidence
+    raw = orjson.dumps({**result.model_dump(mode="json"), "confidence": confidence}).decode()
+    return _body(result, raw, "instruction-parser", RULES_ID, RULES_VERSION)
 
 
 @handler("detect")

@@ -212,32 +212,9 @@ def _wipe(c: Clause, scene: tuple[str, ...], vocab: Vocabulary) -> list[SubTask]
 def parse_instruction(
     instruction: str, vocab: Vocabulary, task: str | None = None
 ) -> tuple[str | None, list[SubTask]]:
-    """Instruction → (task, ordered sub-tasks). Unknown verbs fall back to "reach the object"."""
-    task = task or vocab.infer_task(instruction)
-    scene = vocab.scene(task)[1:] if task else tuple(c for c in vocab.classes if c != GRIPPER)
-    clauses = [Clause(t) for t in _SPLIT.split(instruction.strip()) if t.strip()]
-    # "..., avoid the bottle" is its own clause: its objects are interference for every clause.
-    global_avoid: list[str] = []
-    for c in clauses:
-        m = _AVOID.search(c.text.lower())
-        body = c.text[: m.start()] if m else c.text
-        if m:
-            global_avoid += [n for _, n in vocab.mentions(m.group(1), scene)]
-        c.objects = list(dict.fromkeys(n for _, n in vocab.mentions(body, scene)))
-        c.text = body
-    subtasks: list[SubTask] = []
-    previous: str | None = None
-    for c in clauses:
-        if re.search(r"\b(it|them)\b", c.text.lower()) and previous and previous not in c.objects:
-            c.objects.insert(0, previous)  # "grasp the cube and put it in the bowl"
-        previous = c.objects[0] if c.objects else previous
-        c.avoid = [a for a in dict.fromkeys(global_avoid) if a not in c.objects]
-        words = re.findall(r"[a-z']+", c.text.lower())
-        verb = next((w for w in words if w in VERB_RULES), None)
-        if verb is not None:
-            subtasks += VERB_RULES[verb](c, scene, vocab)
-        elif c.objects:
-            subtasks.append(SubTask(verb="reach", target=c.objects[0], avoid=c.avoid))
-    # "pick X" followed by "put X in Y" (= pick X, place X) must not pick twice
-    deduped = [s for i, s in enumerate(subtasks) if i == 0 or s != subtasks[i - 1]]
-    return task, deduped
+    """Instruction → (task, ordered sub-tasks); no sub-tasks when the parser refuses it
+    (:func:`services.vlm_gateway.parser.parse` says why)."""
+    from services.vlm_gateway.parser import parse  # the parser builds on this module's rules
+
+    parsed = parse(instruction, vocab, task)
+    return parsed.task, parsed.subtasks
