@@ -6,7 +6,8 @@ The paraphrase set (``tests/vlm_gateway/data/paraphrases.psv``) holds instructio
 might say for the six tasks, each with the plan a correct parse gives or the refusal it must
 get. A parse is correct when its sub-tasks (verb, target, destination, avoid) equal the
 expected ones exactly; a refusal is correct when its kind matches. Latency is the wall time of
-one uncached ``parse`` over the whole set, repeated (p50/p95 per instruction, ms). Tune the
+one uncached ``parse`` over the whole set, repeated (p50/p95 per instruction, ms), after the
+first parse, which builds the vocabulary's lexicon (printed on its own). Tune the
 parser on ``dev`` lines only; ``test`` lines are for the reported figures.
 """
 
@@ -110,6 +111,9 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     vocab = Vocabulary.load()
     cases = load()
+    t0 = time.perf_counter()
+    parse(cases[0].text, vocab, cases[0].task)  # builds the lexicon and compiles its patterns
+    first_ms = (time.perf_counter() - t0) * 1000
     splits = ("dev", "test") if args.split == "all" else (args.split,)
     for split in splits:
         sub = [c for c in cases if c.split == split]
@@ -120,9 +124,10 @@ def main(argv: list[str] | None = None) -> None:
                 print(f"  {axis:4} {key:22} {_pct(r, n)}")
         for key in ("parse", "refusal"):
             r, n = s["all"].get(key, (0, 0))
-            print(f"  {key} accuracy{'':14}{_pct(r, n) if n else 'n/a'}")
+            print(f"  {key + ' accuracy':27} {_pct(r, n) if n else 'n/a'}")
     times = latency_ms(cases, vocab, args.repeat)
     q = statistics.quantiles(times, n=100)
+    print(f"first parse (builds the lexicon): {first_ms:.1f} ms")
     print(
         f"parse latency per instruction: p50 {q[49]:.3f} ms, p95 {q[94]:.3f} ms, "
         f"max {max(times):.3f} ms over {len(times)} parses (target <= 50 ms)"

@@ -125,14 +125,20 @@ async def local_gateway() -> AsyncIterator[GatewayClient]:
 
 
 async def run_episode(
-    task: str, seed: int, cfg: TrajConfig, gw: GatewayClient, size: int
+    task: str,
+    seed: int,
+    cfg: TrajConfig,
+    gw: GatewayClient,
+    size: int,
+    instruction: str | None = None,
 ) -> dict[str, Any]:
+    """One episode; ``instruction`` overrides the sim's own (as the planner's override does)."""
     from services.sim.core import make_env
 
     env = make_env(task, seed, image_size=(size, size))
     settings = PlannerSettings()
     planner = TrajVLMPC(settings, cfg)
-    spec = TaskSpec(task=task, instruction=env.instruction)
+    spec = TaskSpec(task=task, instruction=instruction or env.instruction)
     state: dict[str, Any] = {}
     obs = env.observe()
     t0 = time.perf_counter()
@@ -168,11 +174,16 @@ async def run_episode(
 
 
 async def safe_episode(
-    task: str, seed: int, cfg: TrajConfig, gw: GatewayClient, size: int
+    task: str,
+    seed: int,
+    cfg: TrajConfig,
+    gw: GatewayClient,
+    size: int,
+    instruction: str | None = None,
 ) -> dict[str, Any]:
     """An episode; a planner exception counts as a failure and is printed (never hidden)."""
     try:
-        return await run_episode(task, seed, cfg, gw, size)
+        return await run_episode(task, seed, cfg, gw, size, instruction)
     except Exception as e:
         print(f"    {task} seed {seed}: {type(e).__name__}: {e}", flush=True)
         return {"success": False, "interference_moved": False, "steps": 0, "plans": 0,
