@@ -214,8 +214,8 @@ def _grouped_bars(
 
 
 def _rate_with_ci(c: Cell) -> tuple[float, float, float]:
-    a, b = c.interval
-    return (100 * c.rate, 100 * (c.rate - a), 100 * (b - c.rate))
+    a, b = c.interval  # the bounds can miss 0 % / 100 % by a rounding error: clamp the bars
+    return (100 * c.rate, max(0.0, 100 * (c.rate - a)), max(0.0, 100 * (b - c.rate)))
 
 
 def plot_success(

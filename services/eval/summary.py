@@ -199,9 +199,13 @@ def write_reports(run: RunDir, readme: Path | None = None) -> str:
     write_csv(results, run.path / "results.csv")
     tables = markdown_tables(results, TASKS, METHODS)
     findings = "\n".join(ablation_findings(results))
-    plot_success(results, TASKS, METHODS, run.path / "success.png")
-    plot_time(results, TASKS, METHODS, run.path / "time.png")
-    plot_latency(results, METHODS, run.path / "latency.png")
+    # one bar per method and task input: the plots never mix the two inputs
+    by_input = [{**r, "method": f"{r['method']} ({r['task_input']})"} for r in results]
+    labels = [f"{m} ({i})" for m in METHODS for i in ("language", "goal")]
+    tasks_shown = [*TASKS, *sorted({r["task"] for r in results} - set(TASKS))]
+    plot_success(by_input, tasks_shown, labels, run.path / "success.png")
+    plot_time(by_input, tasks_shown, labels, run.path / "time.png")
+    plot_latency(by_input, labels, run.path / "latency.png")
     n = len(results)
     seeds = sorted({r["seed"] for r in results})
     splits = sorted({split_of(s) or "none" for s in seeds})
