@@ -158,8 +158,8 @@ def detail_table(
             share[(r["task"], r["task_input"], r["method"])].append(r["baseline_chosen_share"])
     out = [
         "| task | input | method | n | success % [95 % CI] | task predicate | interference "
-        "| mean steps | mean wall s | baseline candidate chosen |",
-        "|---|---|---|---:|---|---:|---:|---:|---:|---:|",
+        "| pipeline errors | mean steps | mean wall s | baseline candidate chosen |",
+        "|---|---|---|---:|---|---:|---:|---:|---:|---:|---:|",
     ]
     for t in _order({k[0] for k in cells}, tasks):
         for i in _order({k[1] for k in cells if k[0] == t}, ("language", "goal")):
@@ -168,7 +168,7 @@ def detail_table(
                 sh = share.get((t, i, m))
                 out.append(
                     f"| {t} | {i} | {m} | {c.n} | {c.rate_ci()} | {c.task_successes} "
-                    f"| {c.interference} | {c.mean_steps:.1f} | {c.mean_time_s:.1f} "
+                    f"| {c.interference} | {c.errors} | {c.mean_steps:.1f} | {c.mean_time_s:.1f} "
                     f"| {'—' if not sh else f'{100 * sum(sh) / len(sh):.0f} %'} |"
                 )
     return "\n".join(out)

@@ -82,6 +82,12 @@ def baseline_share(decisions: dict[str, list[Any]]) -> float | None:
     return round(sum(flags) / len(flags), 4) if flags else None
 
 
+PIPELINE_FAULTS = (409, 422, 502)
+"""A step answered with one of these failed for good (a component of the pipeline refused what
+it was given, deterministically): the episode is saved as failed with the error. 503 / 504 and
+connection errors are outages: the episode is not saved and runs again next time."""
+
+
 async def run_episode(
     planner: PlannerClient, key: EpisodeKey, max_steps: int | None, keep_gif: bool, run: RunDir
 ) -> dict[str, Any]:
@@ -96,10 +102,17 @@ async def run_episode(
         )
     )
     steps: list[dict[str, Any]] = []
+    error = None
     try:
         done = ep.done
         while not done:
-            res = await planner.step(ep.id)
+            try:
+                res = await planner.step(ep.id)
+            except PlannerError as e:
+                if e.status not in PIPELINE_FAULTS:
+                    raise  # a dependency down or slow: not saved, rerun by the next run
+                error = f"step {len(steps)}: {e}"  # the pipeline refused: the episode failed
+                break
             steps.append(res.model_dump(mode="json"))
             done = res.done
         status = await planner.status(ep.id)
@@ -113,8 +126,9 @@ async def run_episode(
         "method": key.method,
         "task_input": key.task_input,
         "seed": key.seed,
-        "success": status.success,
-        "task_success": status.task_success,
+        "success": status.success and error is None,
+        "task_success": status.task_success and error is None,
+        "error": error,
         "interference_moved": status.interference_moved,
         "steps": status.steps,
         "max_steps": status.max_steps,

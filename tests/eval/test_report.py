@@ -131,7 +131,9 @@ def test_success_needs_the_interference_objects_left_alone_in_the_tables(tmp_pat
     run.save(EpisodeKey("push_off_table", "vlmpc", "language", 0), r)
     write_reports(run)
     text = (run.path / "RESULTS.md").read_text()
-    assert "| push_off_table | language | vlmpc | 1 | 0 [0–79] | 1 | 1 | 10.0 | 10.0 | — |" in text
+    assert (
+        "| push_off_table | language | vlmpc | 1 | 0 [0–79] | 1 | 1 | 0 | 10.0 | 10.0 | — |" in text
+    )
 
 
 def test_step_summary_counts_calls_hits_and_the_rules_versions() -> None:
