@@ -37,7 +37,7 @@ from services.common.schemas import TaskSpec
 from services.common.seeds import split_of, split_seeds
 from services.planner.base import Clients, EpisodeContext, History, make_planner
 from services.planner.deps import DependencyError
-from services.planner.episodes import step_seed
+from services.planner.episode_inputs import step_seed
 from services.planner.pixel_cost import pixel_cost
 from services.planner.settings import PlannerSettings
 from services.planner.vlmpc import resize_rgb

@@ -165,9 +165,14 @@ class PlannerClient(ServiceClient):
         r = await self._call("POST", "/plan", json=body)
         return PlanResponse.model_validate_json(r.content)
 
-    async def create_episode(self, req: EpisodeCreate) -> EpisodeStatus:
+    async def create_episode(
+        self, req: EpisodeCreate, idempotency_key: str | None = None
+    ) -> EpisodeStatus:
+        """A new episode. With ``idempotency_key``, a retry of a create whose answer was lost
+        gets the episode the first request made instead of a second one."""
         body = req.model_dump(mode="json", exclude_none=True)
-        r = await self._call("POST", "/episodes", json=body)
+        headers = {"Idempotency-Key": idempotency_key} if idempotency_key else None
+        r = await self._call("POST", "/episodes", json=body, headers=headers)
         return EpisodeStatus.model_validate_json(r.content)
 
     async def step(self, episode_id: str, expect: int | None = None) -> StepResult:

@@ -6,7 +6,8 @@ planners share a Redis state store). A request that finds its replica gone (conn
 or dropped), busy (409 with ``busy``: the episode's lock is still held by a replica that died
 mid-step) or a dependency down (503/504) is sent again — to the next replica — for up to
 ``retry_s``. A step is sent with ``expect`` (the steps seen), so a retry of a step that was
-committed but whose answer was lost returns that step instead of taking another.
+committed but whose answer was lost returns that step instead of taking another; a create is
+sent with an ``Idempotency-Key``, so a retried create returns the episode the first one made.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import asyncio
 import collections
 import itertools
 import time
+import uuid
 from collections.abc import Awaitable, Callable, Mapping, Sequence
 from typing import Any, Self, TypeVar
 
@@ -96,7 +98,8 @@ class PlannerPool:
             return out
 
     async def create_episode(self, req: EpisodeCreate) -> EpisodeStatus:
-        return await self._call(lambda c: c.create_episode(req))
+        key = uuid.uuid4().hex  # one per episode, kept over the retries: one episode is made
+        return await self._call(lambda c: c.create_episode(req, idempotency_key=key))
 
     async def step(self, episode_id: str, expect: int | None = None) -> StepResult:
         return await self._call(lambda c: c.step(episode_id, expect=expect))

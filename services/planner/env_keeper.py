@@ -14,9 +14,10 @@ The state loads bit-identically (tests/sim/test_portable.py), so the step decide
 from __future__ import annotations
 
 import logging
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from services.common.schemas import Observation
+from services.common.sim_api import StepResponse
 from services.planner.deps import DependencyError, call
 from services.planner.episode_record import Episode
 from services.planner.sim_pool import SimPool, replica_gone
@@ -70,3 +71,27 @@ async def relocate(
         store.count_restore("replica gone")
         return obs
     raise DependencyError("sim", 503, f"no sim replica could take over the env ({why.detail})")
+
+
+async def act(
+    sim: Any, ep: Episode, actions: list[list[float]], keep_state: bool
+) -> list[StepResponse]:
+    """The actions on the env, up to the one that ends it; all or none: a failure part-way puts
+    the env back as it was before the first (so the step can simply be retried). With
+    ``keep_state``, the env's portable state afterwards is kept on the episode."""
+    snap = await call("sim", sim.snapshot(ep.env_id))
+    results: list[StepResponse] = []
+    try:
+        for a in actions:
+            results.append(await call("sim", sim.step(ep.env_id, a)))
+            if results[-1].done:
+                break
+    except DependencyError:
+        try:  # undo whatever part of the prefix the sim may have applied
+            await call("sim", sim.restore(ep.env_id, snap))
+        except DependencyError as e:
+            raise DependencyError("sim", 503, f"{e.detail}; restoring the step failed") from e
+        raise
+    if keep_state:
+        ep.env_state = await call("sim", sim.export_state(ep.env_id))
+    return results

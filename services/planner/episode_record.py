@@ -28,7 +28,7 @@ from services.planner.settings import PlannerSettings
 class Episode:
     id: str
     method: str
-    task: TaskSpec  # the planner's view of the task (see episodes.task_view)
+    task: TaskSpec  # the planner's view of the task (see episode_inputs.task_view)
     record: TaskSpec  # the sim's task: family and instruction, for status and results
     task_input: str
     seed: int

@@ -15,96 +15,39 @@ Either way the episode goes on exactly as without the fault.
 
 from __future__ import annotations
 
-import asyncio
 import contextlib
 import copy
 import dataclasses
 import logging
 import time
 import uuid
-from collections.abc import AsyncIterator
 from typing import Any
 
 import numpy as np
 import orjson
 
 from services.common import codecs
-from services.common.planner_api import METHOD_INPUTS, EpisodeCreate, Timings
-from services.common.schemas import Box, TaskSpec
+from services.common.planner_api import EpisodeCreate, Timings
 from services.planner.admission import admit
 from services.planner.base import Clients, EpisodeContext, History, make_planner
 from services.planner.deps import DependencyError, call
-from services.planner.env_keeper import observe
+from services.planner.env_keeper import act, observe
+from services.planner.episode_inputs import (
+    boxes_by_role,
+    check_task_input,
+    episode_settings,
+    step_seed,
+    task_view,
+)
 from services.planner.episode_record import Episode, decode, encode_live, encode_meta
+from services.planner.idempotency import fingerprint
+from services.planner.leases import EpisodeConflict, step_lease
 from services.planner.render import draw_boxes, encode_gif
 from services.planner.settings import PlannerSettings
 from services.planner.sim_pool import SimPool, replica_gone
 from services.planner.state_store import EpisodeStateStore, MemoryStateStore
-from services.planner.traj.config import TrajConfig
 
 log = logging.getLogger(__name__)
-
-PARAMS_FORBIDDEN = {
-    "host", "port", "instance", "log_level", "runs_dir", "max_episodes", "default_method",
-    "state_store", "redis_prefix", "redis_timeout_s", "episode_ttl_s", "lock_ttl_s",
-    "restore_envs",
-}  # fmt: skip
-
-
-class EpisodeConflict(Exception):
-    """The episode cannot take this step now (finished, or another step is running: ``busy``)."""
-
-    def __init__(self, detail: str, busy: bool = False) -> None:
-        super().__init__(detail)
-        self.busy = busy
-
-
-def episode_settings(base: PlannerSettings, params: dict[str, Any]) -> PlannerSettings:
-    """``base`` with per-request overrides of planning hyperparameters, validated (ValueError).
-
-    ``traj_<field>`` keys override Traj-VLMPC's :class:`TrajConfig` (``traj_n_trajectories``).
-    """
-    traj = {k.removeprefix("traj_"): v for k, v in params.items() if k.startswith("traj_")}
-    flat = {k: v for k, v in params.items() if not k.startswith("traj_")}
-    unknown = sorted(set(flat) - set(PlannerSettings.model_fields))
-    unknown += sorted(f"traj_{k}" for k in set(traj) - set(TrajConfig.model_fields))
-    forbidden = sorted(set(flat) & PARAMS_FORBIDDEN)
-    if unknown or forbidden:
-        raise ValueError(f"params not accepted: {', '.join(unknown + forbidden)}")
-    traj_params = {**base.traj_params, **traj}
-    if traj_params:
-        TrajConfig(**traj_params)  # pydantic.ValidationError is a ValueError: a 422
-    return PlannerSettings.model_validate({**base.model_dump(), **flat, "traj_params": traj_params})
-
-
-def step_seed(seed: int, step: int) -> int:
-    """A distinct, reproducible sampling seed per (episode seed, step)."""
-    return (seed * 1_000_003 + step * 7919) % (2**63 - 1)
-
-
-def boxes_by_role(overlays: list[Box]) -> list[tuple[str, Box]]:
-    """VLMPC's overlays are [e_t, s_t, I_t...]; the roles are read from that order."""
-    roles = ["end_effector", "sub_goal"] + ["interference"] * max(0, len(overlays) - 2)
-    return list(zip(roles, overlays, strict=False))
-
-
-def task_view(record: TaskSpec, req: EpisodeCreate) -> TaskSpec:
-    """What the planner (and so the gateway) is given: the instruction alone for ``language``,
-    the goal image alone for ``goal`` — no instruction and no task family name."""
-    if req.task_input == "goal":
-        return TaskSpec(goal_image=record.goal_image)
-    return TaskSpec(task=record.task, instruction=req.instruction or record.instruction)
-
-
-def check_task_input(req: EpisodeCreate) -> None:
-    """The method accepts this task input, and an instruction override comes with language."""
-    accepted = METHOD_INPUTS.get(req.method, ("language", "goal"))
-    if req.task_input not in accepted:
-        raise ValueError(
-            f"method {req.method} takes {' or '.join(accepted)} input, not {req.task_input}"
-        )
-    if req.task_input == "goal" and req.instruction:
-        raise ValueError("an instruction override needs task_input 'language'")
 
 
 def _json(entry: dict[str, Any]) -> bytes:
@@ -151,7 +94,35 @@ class EpisodeStore:
         frames = await self.states.frames(episode_id)
         return encode_gif([codecs.decode_png_bytes(f) for f in frames]) if frames else None
 
-    async def create(self, req: EpisodeCreate, clients: Clients) -> Episode:
+    async def create(
+        self, req: EpisodeCreate, clients: Clients, key: str | None = None
+    ) -> tuple[Episode, bool]:
+        """A new episode, or — for an ``Idempotency-Key`` that already made one — that episode
+        (the bool says it was made now); see services.planner.idempotency."""
+        if key is None:
+            return await self._create(req, clients), True
+        body_print = fingerprint(req)
+        held = await self.states.create_keys.claim(key, body_print)
+        if held is not None:
+            if held.fingerprint != body_print:
+                raise ValueError("this Idempotency-Key was used with a different request body")
+            if held.episode_id is None:
+                raise EpisodeConflict("a create with this Idempotency-Key is running", busy=True)
+            try:
+                return await self.get(held.episode_id), False
+            except KeyError:
+                raise EpisodeConflict(
+                    f"the episode this Idempotency-Key made, {held.episode_id}, is gone"
+                ) from None
+        try:
+            ep = await self._create(req, clients)
+        except BaseException:
+            await self.states.create_keys.release(key)
+            raise
+        await self.states.create_keys.settle(key, body_print, ep.id)
+        return ep, True
+
+    async def _create(self, req: EpisodeCreate, clients: Clients) -> Episode:
         settings = episode_settings(self.settings, req.params)
         make_planner(req.method, settings)  # KeyError (unknown method) before a sim env exists
         check_task_input(req)
@@ -229,32 +200,6 @@ class EpisodeStore:
         await self.states.delete(episode_id)
         await self.drop_env(self._pool(clients).client(ep.sim_url), ep.env_id)
 
-    @contextlib.asynccontextmanager
-    async def _locked(self, episode_id: str) -> AsyncIterator[str]:
-        """The episode's lock for one step (409, busy, when another replica holds it)."""
-        token = await self.states.acquire(episode_id)
-        if token is None:
-            raise EpisodeConflict(f"episode {episode_id} is already taking a step", busy=True)
-
-        stop = asyncio.Event()
-
-        async def keep() -> None:  # renew the lease while the step runs
-            while True:
-                with contextlib.suppress(TimeoutError):
-                    await asyncio.wait_for(stop.wait(), self.settings.lock_ttl_s / 3)
-                if stop.is_set() or not await self.states.renew(episode_id, token):
-                    return
-
-        # stopped by the event, not cancelled: a cancel landing inside a Redis call can be
-        # swallowed by the client, and the loop would then renew the lease for ever
-        renewing = asyncio.create_task(keep())
-        try:
-            yield token
-        finally:
-            stop.set()
-            await renewing
-            await self.states.release(episode_id, token)
-
     async def step(
         self, episode_id: str, clients: Clients, expect: int | None = None
     ) -> tuple[Episode, list[list[float]], dict[str, Any]]:
@@ -262,7 +207,7 @@ class EpisodeStore:
         idempotent: the step it already committed is answered again, not taken twice."""
         if await self.states.load(episode_id) is None:  # 404 before a lock is taken
             raise KeyError(f"no episode {episode_id!r}")
-        async with self._locked(episode_id) as token:
+        async with step_lease(self.states, episode_id, self.settings.lock_ttl_s) as token:
             ep = await self.get(episode_id)
             if expect is not None and expect == ep.n_steps - 1:
                 entry = (await self.trace(episode_id))[-1]
@@ -349,21 +294,7 @@ class EpisodeStore:
         if not decision.actions:
             raise ValueError(f"planner {ep.method} returned no action")
         t_plan = time.perf_counter()
-        snap = await call("sim", clients.sim.snapshot(ep.env_id))
-        results = []
-        try:
-            for a in decision.actions:
-                results.append(await call("sim", clients.sim.step(ep.env_id, a)))
-                if results[-1].done:
-                    break
-        except DependencyError:
-            try:  # undo whatever part of the prefix the sim may have applied
-                await call("sim", clients.sim.restore(ep.env_id, snap))
-            except DependencyError as e:
-                raise DependencyError("sim", 503, f"{e.detail}; restoring the step failed") from e
-            raise
-        if self.settings.restore_envs:
-            ep.env_state = await call("sim", clients.sim.export_state(ep.env_id))
+        results = await act(clients.sim, ep, decision.actions, self.settings.restore_envs)
         t_act = time.perf_counter()
         executed = decision.actions[: len(results)]
         info = results[-1].info

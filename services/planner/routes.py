@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Annotated, Any
 
 import numpy as np
-from fastapi import APIRouter, Depends, Query, Request, Response
+from fastapi import APIRouter, Depends, Header, Query, Request, Response
 from pydantic import ValidationError
 
 from services.common.codecs import decode_png
@@ -19,8 +19,9 @@ from services.common.planner_api import (
 )
 from services.common.problems import ProblemError
 from services.planner.base import Clients, EpisodeContext, History, make_planner
+from services.planner.episode_inputs import episode_settings
 from services.planner.episode_record import Episode
-from services.planner.episodes import EpisodeStore, episode_settings
+from services.planner.episodes import EpisodeStore
 from services.planner.settings import PlannerSettings
 
 router = APIRouter(tags=["planner"])
@@ -127,13 +128,37 @@ async def plan(req: PlanRequest, request: Request, clients: ClientsDep) -> PlanR
     )
 
 
-@router.post("/episodes", status_code=201, responses=ERRORS)
-async def create_episode(req: EpisodeCreate, store: StoreDep, clients: ClientsDep) -> EpisodeStatus:
+IdempotencyKey = Annotated[
+    str | None,
+    Header(
+        alias="Idempotency-Key",
+        min_length=1,
+        max_length=200,
+        description="any unique string per intended episode: a retry with the same key and body "
+        "answers the episode the first request made (200), instead of making another",
+    ),
+]
+
+
+@router.post(
+    "/episodes",
+    status_code=201,
+    responses={**ERRORS, 200: {"description": "the episode this Idempotency-Key already made"}},
+)
+async def create_episode(
+    req: EpisodeCreate,
+    store: StoreDep,
+    clients: ClientsDep,
+    response: Response,
+    idempotency_key: IdempotencyKey = None,
+) -> EpisodeStatus:
     """Create an episode: a fresh sim environment of ``task`` with ``seed``, run by ``method``."""
     try:
-        ep = await store.create(req, clients)
+        ep, made = await store.create(req, clients, idempotency_key)
     except (KeyError, ValueError) as e:
         raise ProblemError(422, _message(e)) from None
+    if not made:
+        response.status_code = 200
     return _status(ep)
 
 

@@ -25,6 +25,7 @@ from typing import Any, Protocol
 import redis.asyncio as aioredis
 from redis.exceptions import RedisError
 
+from services.planner.idempotency import CreateKeys, MemoryKeys, RedisKeys
 from services.planner.settings import PlannerSettings
 
 Fields = dict[str, bytes]
@@ -33,6 +34,8 @@ Fields = dict[str, bytes]
 class EpisodeStateStore(Protocol):
     shared: bool
     """True where other processes see the same episodes (nothing to free on start or stop)."""
+    create_keys: CreateKeys
+    """The ``Idempotency-Key`` claims of creates, kept beside the episodes."""
 
     async def create(self, eid: str, fields: Fields) -> None: ...
     async def load(self, eid: str) -> tuple[int, Fields] | None: ...
@@ -69,6 +72,7 @@ class MemoryStateStore:
     def __init__(self, settings: PlannerSettings) -> None:
         self.held: OrderedDict[str, _Held] = OrderedDict()
         self.locks: dict[str, str] = {}
+        self.create_keys: CreateKeys = MemoryKeys(settings.episode_ttl_s)
 
     async def create(self, eid: str, fields: Fields) -> None:
         self.held[eid] = _Held(0, dict(fields))
@@ -180,6 +184,7 @@ class RedisStateStore:
         self._commit = self.r.register_script(COMMIT)
         self._release = self.r.register_script(RELEASE)
         self._renew = self.r.register_script(RENEW)
+        self.create_keys: CreateKeys = RedisKeys(self.r, self.prefix, settings.episode_ttl_s)
 
     def _keys(self, eid: str) -> list[str]:
         base = f"{self.prefix}ep:{eid}"

@@ -9,8 +9,6 @@ With Redis: two planner apps share the episodes, and a third (a restart) finds t
 from __future__ import annotations
 
 import contextlib
-import os
-import uuid
 from collections.abc import AsyncIterator
 from contextlib import AsyncExitStack
 from pathlib import Path
@@ -26,9 +24,8 @@ from services.planner.app import create_app
 from services.planner.settings import PlannerSettings
 from services.planner.sim_pool import SimPool
 from services.sim.app import create_app as create_sim_app
-from tests.planner.conftest import LocalStack
+from tests.planner.conftest import REDIS_URL, LocalStack
 
-REDIS_URL = os.environ.get("REDIS_URL", "redis://127.0.0.1:6379/0")
 CASES = [
     {"task": "push_button", "method": "vlmpc-oracle", "seed": 3, "max_steps": 6,
      "params": {"num_samples": 6, "horizon": 2}},
@@ -148,17 +145,6 @@ def _redis_up() -> bool:
         return bool(redis.Redis.from_url(REDIS_URL, socket_timeout=0.5).ping())
     except (redis.RedisError, OSError):
         return False
-
-
-@pytest.fixture
-def prefix() -> AsyncIterator[str]:
-    p = f"vlmpc-test:planner:{uuid.uuid4().hex[:8]}:"
-    yield p  # type: ignore[misc]
-    r = redis.Redis.from_url(REDIS_URL)
-    with contextlib.suppress(redis.RedisError, OSError):
-        for key in r.scan_iter(f"{p}*"):
-            r.delete(key)
-    r.close()
 
 
 @contextlib.asynccontextmanager

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from services.planner.episodes import episode_settings
+from services.planner.episode_inputs import episode_settings
 from services.planner.settings import PlannerSettings
 from services.planner.traj.planner import TrajVLMPC
 
