@@ -84,11 +84,14 @@ services:
       <<: *urls
       PLANNER_PORT: "8000"
       PLANNER_RUNS_DIR: /runs
-      # stable across re-created containers: a restarted planner frees the sim envs it lost
+      # episodes in Redis: a restarted (or second) planner container steps them on
+      PLANNER_STATE_STORE: redis
+      REDIS_URL: redis://redis:6379/0
       PLANNER_INSTANCE: planner
     volumes:
       - runs:/runs
     depends_on:
+      redis: { condition: service_healthy }
       sim: { condition: service_healthy }
       vlm_gateway: { condition: service_healthy }
       predictor: { condition: service_healthy }
