@@ -88,7 +88,8 @@ class State:
 class Bench:
     def __init__(self, args: argparse.Namespace, clients: Clients, rec: Recorder) -> None:
         self.args, self.clients, self.rec = args, clients, rec
-        self.settings = PlannerSettings(num_samples=args.n, horizon=args.t)
+        params = dict(kv.split("=", 1) for kv in args.param)
+        self.settings = PlannerSettings(num_samples=args.n, horizon=args.t, **params)
         self.model = make_planner("vlmpc", self.settings)
         self.oracle = make_planner("vlmpc-oracle", self.settings)
 
@@ -269,6 +270,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--threads", type=int, default=2, help="predictor torch threads")
     ap.add_argument("--out", type=Path, default=None, help="write the JSON here")
     ap.add_argument("--quick", action="store_true", help="1 state per task, N=8, T=3")
+    ap.add_argument(
+        "--param", action="append", default=[], metavar="K=V",
+        help="a planner setting for both planners (e.g. vlm_cost_target=aim); repeatable",
+    )  # fmt: skip
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
     args.tasks = args.tasks.split(",")

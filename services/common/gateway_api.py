@@ -155,6 +155,13 @@ class LocalizeResult(Strict):
     subtask: SubTask | None = None
     num_subtasks: int = Field(ge=0)
     missing: list[str] = Field(default_factory=list, description="named but not found")
+    aim: list[float] | None = Field(
+        default=None,
+        min_length=2,
+        max_length=2,
+        description="[u, v] pixels of O_t: where the end effector's box centre should head "
+        "next (the point the direction φs gave aims at); None where the backend gives none",
+    )
 
 
 class SwitchResult(Strict):

@@ -100,6 +100,11 @@ class PlannerSettings(ServiceSettings):
     tracker_colour_weight: float = Field(
         default=0.5, ge=0, description="weight of the vocabulary colour prior in the tracker score"
     )
+    vlm_cost_target: Literal["sub_goal", "aim"] = Field(
+        default="sub_goal",
+        description="Eq. 12's attraction: to the tracked sub-goal's centre (the paper), or to "
+        "φC's aim point where it gives one (where φs's direction heads; docs/planner.md)",
+    )
     interference_weight: float = Field(default=1.0, ge=0, description="Eq. 12 second term")
     interference_radius_px: float = Field(
         default=12.0, gt=0, description="Eq. 12: distance to interference counted up to this"

@@ -269,8 +269,12 @@ class VLMPC:
         tracked = track_boxes(torch.from_numpy(o_t), frames, boxes, colours, cfg)
         t1 = time.perf_counter()
         c = centres(tracked)  # [K, N, T, 2]: e, s, then the interference objects
+        target = c[1]
+        if s.vlm_cost_target == "aim" and loc.aim is not None:
+            # a fixed image point: where φs's direction heads, not the sub-goal object's centre
+            target = torch.tensor([loc.aim[0] * sx, loc.aim[1] * sy]).expand_as(c[1])
         radius = s.interference_radius_px * size / 64.0
-        cost = vlm_cost(c[0], c[1], c[2:].permute(1, 2, 0, 3), s.interference_weight, radius)
+        cost = vlm_cost(c[0], target, c[2:].permute(1, 2, 0, 3), s.interference_weight, radius)
         timings["tracking_ms"] = (t1 - t0) * 1000.0
         timings["vlm_cost_ms"] = (time.perf_counter() - t1) * 1000.0
         return cost, tracked

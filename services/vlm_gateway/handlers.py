@@ -203,6 +203,7 @@ async def _rules_localize(
     i = rules.current_subtask(subtasks, _start_index(gw, p, subtasks), state, gw.rules)
     goal = rules.sub_goal_of(subtasks[i])
     goal_box = rules.region_box(goal, seen)
+    nxt = subtasks[i + 1] if i + 1 < len(subtasks) else None
     # interference: what the instruction says to avoid, and every other object of the scene
     others = [c for c in scene if c not in involved]
     avoid = list(dict.fromkeys([*(a for t in subtasks for a in t.avoid), *others]))
@@ -216,6 +217,7 @@ async def _rules_localize(
         subtask=subtasks[i],
         num_subtasks=len(subtasks),
         missing=[w for w in wanted if w not in seen],
+        aim=rules.aim(subtasks[i], goal, state, gw.rules, p.camera, nxt),
     )
     raw_state = {"subtask_index": i, "hints": state.hints, "behind_gripper": hidden}
     loc.raw = orjson.dumps({"located": orjson.loads(loc.raw), "state": raw_state}).decode()

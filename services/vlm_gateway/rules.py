@@ -36,12 +36,13 @@ from services.common.schemas import Box
 from services.vlm_gateway.scene import GRIPPER, OFF_TABLE
 
 RULES_ID = "local-rules"
-RULES_VERSION = 10
+RULES_VERSION = 11
 """Bumped when a rule changes (the prompt id/version of answers the rules give). v9: goal
 plans where O_t looks like G (v8 refused them); every answer v8 gave is the same. v10: the
 desk tasks' pull / slide (new classes and verbs); a request with no task infers, on a tie,
 the task whose names cover more of the instruction (2 of 166 paraphrases change, to their
-expected plan); the six tasks' templates and every planner episode are answered as in v9."""
+expected plan); the six tasks' templates and every planner episode are answered as in v9.
+v11: φC's answer also gives the ``aim`` point (:func:`aim`); all else as in v10."""
 
 
 @dataclass(frozen=True)
@@ -460,6 +461,29 @@ def _offset_3d(
     if far and (task.verb in ("pick", "place") or pressing):
         delta[2] += p.hover_m + (p.press_depth_m if pressing else 0.0)  # travel above it
     return delta
+
+
+def aim(
+    task: SubTask,
+    goal_name: str,
+    s: SceneState,
+    p: RuleParams,
+    camera: Camera | None,
+    nxt: SubTask | None = None,
+) -> list[float] | None:
+    """Where φs's offset (:func:`_offset_3d`) puts the gripper's box centre on the image: the
+    box centre shifted by the projected 3-D offset. None without 3-D or without the box."""
+    ee_box, ee = s.boxes.get(GRIPPER), s.centres.get(GRIPPER)
+    if camera is None or ee_box is None or ee is None:
+        return None
+    delta = _offset_3d(task, nxt, goal_name, s, p)
+    if delta is None:
+        return None
+    (u0, v0), (u1, v1) = camera.project(np.stack([ee, ee + delta]))[0]
+    if not np.all(np.isfinite([u0, v0, u1, v1])):
+        return None
+    cu, cv = ee_box.center
+    return [round(float(cu + u1 - u0), 2), round(float(cv + v1 - v0), 2)]
 
 
 def direction(

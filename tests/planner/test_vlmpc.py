@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import torch
+
 from services.common.gateway_api import LocalizeResult, SubTask
 from services.common.schemas import Box
 from services.planner.base import PLANNERS, make_planner
@@ -82,3 +84,43 @@ def test_a_place_phi_c_moved_past_stays_achieved() -> None:
     assert state["settled_upto"] == 1
     remember_progress(at(0), state)  # φC regresses (the peach hidden by the gripper) …
     assert state["settled_upto"] == 1  # … the place stays achieved
+
+
+def _frames_of_a_gripper_moving(paths: list[list[tuple[int, int]]], size: int = 64) -> torch.Tensor:
+    """[N, T, size, size, 3] grey frames with a magenta 4×4 gripper at each (u, v) of each path
+    and a red cube fixed at (48, 48)."""
+    n, t = len(paths), len(paths[0])
+    frames = torch.full((n, t, size, size, 3), 120, dtype=torch.uint8)
+    frames[:, :, 46:51, 46:51] = torch.tensor([200, 30, 30], dtype=torch.uint8)
+    for i, path in enumerate(paths):
+        for j, (u, v) in enumerate(path):
+            frames[i, j, v - 2 : v + 2, u - 2 : u + 2] = torch.tensor([230, 40, 230])
+    return frames
+
+
+def test_the_aim_point_replaces_the_sub_goal_centre_in_eq_12_when_asked() -> None:
+    """Candidate 0 heads for the cube's centre, candidate 1 for the point φC aims at (behind
+    it): the paper's attraction prefers 0; ``vlm_cost_target: aim`` prefers 1."""
+    to_cube = [(16 + 3 * k, 16 + 3 * k) for k in range(1, 6)]
+    to_aim = [(16 + 4 * k, 16) for k in range(1, 6)]
+    frames = _frames_of_a_gripper_moving([to_cube, to_aim])
+    o_t = frames[0, 0].clone().numpy()
+    o_t[:] = 120
+    o_t[46:51, 46:51] = (200, 30, 30)
+    o_t[14:18, 14:18] = (230, 40, 230)
+    loc = LocalizeResult(
+        end_effector=Box(x1=14, y1=14, x2=18, y2=18, label="gripper"),
+        sub_goal=Box(x1=46, y1=46, x2=51, y2=51, label="cube"),
+        sub_goal_name="cube", subtask_index=0, num_subtasks=1, aim=[46.0, 16.0],
+    )  # fmt: skip
+    costs = {}
+    for target in ("sub_goal", "aim"):
+        planner = make_planner("vlmpc", PlannerSettings(vlm_cost_target=target))
+        cost, _ = planner._vlm_cost(loc, (64, 64, 3), o_t, frames, {})  # type: ignore[attr-defined]
+        costs[target] = cost.tolist()
+    assert costs["sub_goal"][0] < costs["sub_goal"][1]
+    assert costs["aim"][1] < costs["aim"][0]
+    no_aim = loc.model_copy(update={"aim": None})  # a backend that gives none: the paper's form
+    planner = make_planner("vlmpc", PlannerSettings(vlm_cost_target="aim"))
+    cost, _ = planner._vlm_cost(no_aim, (64, 64, 3), o_t, frames, {})  # type: ignore[attr-defined]
+    assert cost.tolist() == costs["sub_goal"]

@@ -450,3 +450,29 @@ def test_a_sphere_is_grasped_at_its_equator() -> None:
     assert rules.direction(pick, "peach", s, p, None).g == 1
     s.tops["peach"] = 0.2  # held up in the air: its centre is where it is seen
     assert rules.grasp_z("peach", s.centres["peach"], s, p) == s.centres["peach"][2]
+
+
+def test_the_aim_point_is_where_the_direction_heads_on_the_image() -> None:
+    """φC's aim: the gripper's box centre moved by the image shift of φs's 3-D offset (behind
+    the block at hover height first, then along the push), not the block's own centre."""
+    from services.common.geometry import Camera
+
+    p = rules.RuleParams()
+    # looking straight down from 1 m above (0.5, 0): u grows with world x, v with world -y
+    world_T_cam = np.array([[1, 0, 0, 0.5], [0, -1, 0, 0.0], [0, 0, -1, 1.0], [0, 0, 0, 1.0]])
+    cam = Camera(K=np.array([[100.0, 0, 64], [0, 100.0, 64], [0, 0, 1]]), world_T_cam=world_T_cam)
+    push = SubTask(verb="push", target="flat_block", destination="off_table")
+    s = _state(gripper=(0.5, 0.0, 0.25), flat_block=(0.5, 0.2, 0.01))
+    cu, cv = s.boxes["gripper"].center
+    aim = rules.aim(push, "flat_block", s, p, cam)
+    assert aim is not None
+    behind = np.array([0.5, 0.2 - p.push_off_approach_m, 0.01 - p.deadband_m + p.hover_m])
+    (u0, v0), (u1, v1) = cam.project(np.stack([np.array([0.5, 0.0, 0.25]), behind]))[0]
+    assert np.allclose(aim, [cu + u1 - u0, cv + v1 - v0], atol=0.01)
+    _, block_v = cam.project(np.array([0.5, 0.2, 0.01]))[0]
+    assert abs(aim[1] - (cv + block_v - v0)) > 3.0  # short of the block's centre, behind it
+    s = _state(gripper=(0.5, 0.12, 0.005), flat_block=(0.5, 0.2, 0.01))  # low behind it: push
+    aim = rules.aim(push, "flat_block", s, p, cam)
+    assert aim is not None and aim[1] < s.boxes["gripper"].center[1] - 3.0  # toward +y
+    assert abs(aim[0] - s.boxes["gripper"].center[0]) < 0.5
+    assert rules.aim(push, "flat_block", s, p, None) is None  # no camera: no aim
