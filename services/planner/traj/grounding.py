@@ -172,3 +172,40 @@ def ground_boxes(
         except GroundingError:
             continue
     return out
+
+
+HAND_CENTRE_ABOVE_M = 0.06  # the middle of the hand body above the fingertip point
+PARTIAL_M = 0.005  # a sighting this much shorter than the object's full extent is partial
+FLAT_M = 0.01  # flat objects (a board, a spill) are not completed: they shrink for real
+
+
+def complete_hidden(
+    o: GroundedObject, full: GroundedObject, ee: np.ndarray, eye: np.ndarray, near_m: float
+) -> GroundedObject:
+    """A partial sighting of ``o`` next to the hand, grown back to its ``full`` extent on the side
+    the hand hides.
+
+    Next to the hand the camera sees only part of an object: its extent shrinks and its middle
+    moves away from the hand by up to half its size (2 cm for a block, enough to call a push off
+    its line). The hand hides what lies under its shadow, cast from the camera onto the object's
+    top: per horizontal axis the missing part is on the side of that shadow, and the object's
+    size is that of its fullest sighting with the hand away (``full``). The middle of the hand
+    is the shadow's reference, so a part is only added where the seen extent is short.
+    """
+    size, full_size = o.hi - o.lo, full.hi - full.lo
+    if float(full_size[2]) < FLAT_M or float(np.linalg.norm(ee[:2] - o.center[:2])) > near_m:
+        return o
+    hand = np.array([ee[0], ee[1], ee[2] + HAND_CENTRE_ABOVE_M])
+    top = float(o.hi[2])
+    s = (eye[2] - top) / max(float(eye[2] - hand[2]), 1e-6)
+    shadow = eye + (hand - eye) * s if hand[2] > top else hand  # on the object's top plane
+    lo, hi = o.lo.copy(), o.hi.copy()
+    for a in range(2):
+        if float(full_size[a] - size[a]) <= PARTIAL_M:
+            continue
+        if shadow[a] > o.center[a]:
+            hi[a] = lo[a] + full_size[a]
+        else:
+            lo[a] = hi[a] - full_size[a]
+    hi[2] = max(float(hi[2]), float(lo[2] + full_size[2]))  # the top seen lower, never higher
+    return GroundedObject(o.label, 0.5 * (lo + hi), lo, hi, o.n_points)

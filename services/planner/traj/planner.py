@@ -11,6 +11,7 @@ ordered sub-tasks with re-localisation at each.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from functools import cache
@@ -34,9 +35,19 @@ from services.planner.traj.controller import (
     new_progress,
     record_plan,
 )
-from services.planner.traj.grounding import GroundedObject, GroundingError, ground_box
+from services.planner.traj.grounding import (
+    GroundedObject,
+    GroundingError,
+    complete_hidden,
+    ground_box,
+)
 from services.planner.traj.plan import plan_trajectory, prefix_actions
-from services.planner.traj.skills import VERTICAL_PHASES, update_best
+from services.planner.traj.skills import (
+    CONTACT_PHASES,
+    LOCK_AWAY_M,
+    VERTICAL_PHASES,
+    update_best,
+)
 from services.planner.traj.viz import value_map_picture
 
 VOCABULARY = Path(__file__).resolve().parents[2] / "common" / "vocabulary.json"
@@ -106,6 +117,12 @@ def obstacles_for(
     return names, lo, hi
 
 
+def stored(name: str, v: list[Any]) -> GroundedObject:
+    """A sighting as the episode state keeps it: [center, lo, hi, n_points]."""
+    c, lo, hi, k = v
+    return GroundedObject(name, np.asarray(c), np.asarray(lo), np.asarray(hi), int(k))
+
+
 def _meta(ans: Any) -> dict[str, Any]:
     """What the trace keeps of a gateway answer: who answered, from cache or not, how fast."""
     keep = ("backend", "model", "prompt_id", "prompt_version", "cache", "latency_ms")
@@ -167,9 +184,10 @@ class TrajVLMPC:
             if name == GRIPPER:
                 continue
             try:
-                objects[name] = ground_box(b, ctx.depth, ctx.camera, self.cfg.table_z_m, ee, hand)
+                o = ground_box(b, ctx.depth, ctx.camera, self.cfg.table_z_m, ee, hand)
             except GroundingError:
                 continue
+            objects[name] = dataclasses.replace(o, label=name)  # the box says "pink block"
         timings["grounding_ms"] = (time.perf_counter() - t0) * 1000.0
         return objects, boxes
 
@@ -185,16 +203,14 @@ class TrajVLMPC:
         fresh, boxes = await self._localise(ctx, names, ee, timings, answers)
         seen: dict[str, Any] = ctx.state.setdefault("seen", {})
         best_seen: dict[str, Any] = ctx.state.setdefault("best", {})
+        eye = np.asarray(ctx.camera.world_T_cam[:3, 3], float)
         for n, o in fresh.items():
+            update_best(best_seen, o, ee)  # taken only with the hand away: never completed
+            if n in best_seen:
+                o = complete_hidden(o, stored(n, best_seen[n]), ee, eye, LOCK_AWAY_M)
+            fresh[n] = o
             seen[n] = [o.center.tolist(), o.lo.tolist(), o.hi.tolist(), o.n_points]
-            update_best(best_seen, o, ee)
-        objects, best = (
-            {
-                n: GroundedObject(n, np.asarray(c), np.asarray(lo), np.asarray(hi), int(k))
-                for n, (c, lo, hi, k) in store.items()
-            }
-            for store in (seen, best_seen)
-        )
+        objects, best = ({n: stored(n, v) for n, v in store.items()} for store in (seen, best_seen))
         cur = current_phase(prog, subtasks, objects, set(fresh), ee, obs.gripper_width_m, cfg, best)
         trace: dict[str, Any] = {
             "method": self.name,
@@ -234,8 +250,8 @@ class TrajVLMPC:
         goal = cur.phase.target
         names, lo, hi = obstacles_for(objects, cur, prog["memory"], 2 * cfg.sigma_i_m)
         seed = cfg.seed + ctx.seed
-        vertical = cur.phase.name in VERTICAL_PHASES
-        scale = cfg.vertical_sigma_scale if vertical else 1.0
+        narrow = cur.phase.name in VERTICAL_PHASES | CONTACT_PHASES
+        scale = cfg.vertical_sigma_scale if narrow else 1.0
         plan = plan_trajectory(ee, goal, lo, hi, cfg, seed, sigma_scale=scale)
         timings.update(plan.timings_ms)
         step_m = min(cur.phase.speed_m or cfg.step_m, cfg.step_m, ctx.settings.max_step_m)

@@ -20,14 +20,24 @@ from services.planner.traj.grounding import GroundedObject
 from services.planner.traj.places import OFF_TABLE, off_table_goal, region_point, sweep_points
 
 PUSH_Z_M = 0.02  # fingertips at most this high above the table when pushing
-FINGER_M = 0.012  # half the closed fingers' thickness along a push
+CLOSED_FINGERS_HALF_M = np.array([0.011, 0.023])
+"""The closed fingers' half footprint (x, y) around the fingertip point: a pushed 4 cm block comes
+to rest 3.1 cm ahead of the point along x, 4.3 cm along y (fingers side by side along y)."""
 PRESS_DEPTH_M = 0.014  # below the top face of a button
 PUSH_OFF_LINE_M = 0.025  # this far off the push line: re-approach
-VERTICAL_PHASES = frozenset({"descend", "lower", "press", "lift"})
+VERTICAL_PHASES = frozenset({"raise", "descend", "lower", "press", "lift"})
 """Straight up or down from a hover point: nothing can stand between it and the target below,
 and a wide bend there only drags the fingers over the object (sampled with a narrow σ_r)."""
+CONTACT_PHASES = frozenset({"push"})
+"""The fingers against the object they move: a bend away from the line loses the object (or
+turns it), so these too are sampled with the narrow σ_r."""
 LOCK_AWAY_M = 0.15  # a static object's sighting improves only while the hand is this far away
 PUSH_ADVANCE_M = 0.05  # a steered push aims this far past the point behind the object
+PUSH_PHASE = 3  # raise, hover, descend, push, lift: the object is still until this one
+PUSH_SPEED_M = 0.02  # fingertip travel per action while pushing ...
+PUSH_SLOW_M = 0.01  # ... and within PUSH_SLOW_NEAR_M of the goal, where a struck block slides
+PUSH_BACK_OFF_M = 0.015  # the lift after a push draws back from the object as it rises
+PUSH_SLOW_NEAR_M = 0.06  # on up to 4 cm at 2 cm per action, under 1 cm at 1 cm per action
 
 
 @dataclass(frozen=True)
@@ -190,21 +200,24 @@ def push_goal(sub: Any, c: SkillContext) -> np.ndarray:
 
 @skill("push", "slide", "move")
 def push(sub: Any, c: SkillContext) -> list[Phase]:
-    """Come down behind the object on the line to its goal, push, lift.
+    """Rise clear of the table, come down behind the object on the line to its goal, push, lift.
 
-    To a place on the table the push is steered: each re-plan aims at the point just behind the
-    object as it is now, on its line to the goal, a little ahead, until the object is there; if
-    the fingers fall off that line the attempt is re-planned from the approach. Off the table the
-    line is fixed (the object is to leave it, not to stop anywhere)."""
+    The rise is reached at once from above; a retry starts beside the object at push height,
+    and a hover planned from there sweeps the hand through it. To a place on the table the push
+    is steered: each re-plan aims at the point just behind the object as it is now, on its line
+    to the goal, a little ahead, until the object is there (or past it); if the fingers fall
+    off that line, or get ahead of the object, the attempt is re-planned from the approach. Off
+    the table the line is fixed (the object is to leave it, not to stop anywhere)."""
     if not sub.destination:
         return press(sub, c)
     # still until the fingers touch it, and half hidden by the hand coming down behind it
-    o = c.locked(sub.target) if c.phase_index < 2 else c.obj(sub.target)
+    o = c.locked(sub.target) if c.phase_index < PUSH_PHASE else c.obj(sub.target)
     if "push_line" not in c.memory:
         goal = push_goal(sub, c)
         d = goal - o.center[:2]
         u = d / max(float(np.linalg.norm(d)), 1e-9)
-        contact = float(np.abs(o.half_extent[:2] @ u)) + FINGER_M
+        # centre to fingertip point in contact: the supports of the box and the fingers along u
+        contact = float((np.abs(o.half_extent[:2]) + CLOSED_FINGERS_HALF_M) @ np.abs(u))
         c.memory["push_line"] = [goal.tolist(), u.tolist(), contact]
     # the tallest sighting: a half-hidden object looks lower, never higher
     height = max(float(o.hi[2] - c.table_z), float(c.memory.get("push_height_m", 0.0)))
@@ -217,7 +230,7 @@ def push(sub: Any, c: SkillContext) -> list[Phase]:
     dest = str(sub.destination).partition(":")[0]
     ig = (sub.target, dest)
     pre = o.center[:2] - u * (contact + 0.03)
-    hidden = c.phase_index == 2 and sub.target not in c.fresh
+    hidden = c.phase_index == PUSH_PHASE and sub.target not in c.fresh
     # hidden behind the hand pushing it, it is where the fingers push it, on the line
     reckoned = c.ee[:2] + u * contact
     if on_table:
@@ -225,28 +238,37 @@ def push(sub: Any, c: SkillContext) -> list[Phase]:
         dist = float(np.linalg.norm(goal - q))
         v = (goal - q) / max(dist, 1e-9)
         end = q - v * contact + v * min(PUSH_ADVANCE_M, dist)
+        speed = PUSH_SLOW_M if dist < PUSH_SLOW_NEAR_M else PUSH_SPEED_M
     else:
-        end = goal - u * contact
+        end, speed = goal - u * contact, PUSH_SPEED_M
 
     def arrived(objs: dict[str, GroundedObject]) -> bool:
+        """At the goal, or past it along the line: pushing on from behind only drives it away
+        (the verifier then asks for a new attempt from its other side)."""
         q = objs.get(sub.target)
         at = reckoned if hidden or q is None else q.center[:2]
-        return on_table and float(np.linalg.norm(at - goal)) < 0.02
+        return on_table and (float(np.linalg.norm(at - goal)) < 0.02 or float((goal - at) @ u) < 0)
 
     def off_line(objs: dict[str, GroundedObject]) -> bool:
         q = objs.get(sub.target)
         if q is None or arrived(objs):
             return False
-        if on_table:  # the fingers beside, not behind, the object
-            w = (goal - q.center[:2]) / max(float(np.linalg.norm(goal - q.center[:2])), 1e-9)
-            rel = c.ee[:2] - q.center[:2]
-            return abs(float(rel[0] * w[1] - rel[1] * w[0])) > PUSH_OFF_LINE_M + 0.01
+        if on_table:  # the fingers beside, or ahead of, not behind the object
+            at = reckoned if hidden else q.center[:2]
+            w = (goal - at) / max(float(np.linalg.norm(goal - at)), 1e-9)
+            rel = c.ee[:2] - at
+            beside = abs(float(rel[0] * w[1] - rel[1] * w[0])) > PUSH_OFF_LINE_M + 0.01
+            return beside or float(rel @ w) > 0
         rel = q.center[:2] - goal
         return abs(float(rel[0] * u[1] - rel[1] * u[0])) > PUSH_OFF_LINE_M
 
+    # off the object, it is interference: a bend of the vertical moves goes away from it, not
+    # into it (a 5 mm sideways lift from beside a block flicks it 5 cm away)
+    away = (dest,)
     return [
-        Phase("hover", _at(pre, hover), 1.0, 0.02, avoid_also=(sub.target,), ignore=(dest,)),
-        Phase("descend", _at(pre, z), 1.0, 0.008, ignore=ig, speed_m=0.03),  # straight down
+        Phase("raise", _at(c.ee[:2], max(float(c.ee[2]), hover)), 1.0, 0.02, ignore=away),
+        Phase("hover", _at(pre, hover), 1.0, 0.02, avoid_also=(sub.target,), ignore=away),
+        Phase("descend", _at(pre, z), 1.0, 0.008, ignore=away, speed_m=0.03),  # straight down
         Phase(
             "push",
             _at(end, z),
@@ -255,9 +277,9 @@ def push(sub: Any, c: SkillContext) -> list[Phase]:
             ignore=ig,
             done_when=arrived,
             abort_when=off_line,
-            speed_m=0.02,
+            speed_m=speed,
         ),
-        Phase("lift", _at(c.ee[:2], hover), 1.0, 0.02, ignore=ig),
+        Phase("lift", _at(c.ee[:2] - u * PUSH_BACK_OFF_M, hover), 1.0, 0.02, ignore=away),
     ]
 
 

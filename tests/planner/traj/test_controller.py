@@ -15,8 +15,9 @@ from services.planner.traj.controller import (
     new_progress,
     record_plan,
 )
-from services.planner.traj.grounding import GroundedObject
+from services.planner.traj.grounding import GroundedObject, complete_hidden
 from services.planner.traj.places import off_table_goal, region_point, sweep_points
+from services.planner.traj.skills import CLOSED_FINGERS_HALF_M, PUSH_PHASE
 
 CFG = TrajConfig()
 
@@ -111,10 +112,85 @@ def test_push_off_line_aborts_and_reapproaches() -> None:
     assert np.allclose(goal, [0.55, 0.0], atol=1e-6)
     pre = cur.phase.target
     assert pre is not None and float((np.asarray(pre[:2]) - block.center[:2]) @ np.asarray(u)) < 0
-    p["phase"] = 2
+    p["phase"] = PUSH_PHASE
     moved = obj("block", [0.49, -0.0, 0.024], [0.02, 0.02, 0.02])  # slid 5 cm off the line
     cur = step(p, subs, {"board": board, "block": moved}, [0.47, -0.04, 0.02])
-    assert isinstance(cur, Current) and cur.phase.name == "hover" and p["retries"] == 1
+    # re-approached: first straight up from beside the block, then the hover behind it
+    assert isinstance(cur, Current) and cur.phase.name == "raise" and p["retries"] == 1
+    assert cur.phase.target is not None and np.allclose(cur.phase.target[:2], [0.47, -0.04])
+    cur = step(p, subs, {"board": board, "block": moved}, list(cur.phase.target))
+    assert isinstance(cur, Current) and cur.phase.name == "hover"
+
+
+BOARD = obj("board", [0.55, 0.0, 0.002], [0.17, 0.17, 0.002])
+TO_CENTRE = [SubTask(verb="push", target="block", destination="board:center")]
+
+
+def pushing(block: GroundedObject, ee: list[float], line_from: GroundedObject) -> Current | None:
+    """The phase chosen mid-push: the line fixed from ``line_from``, the block now at ``block``."""
+    p = new_progress()
+    step(p, TO_CENTRE, {"board": BOARD, "block": line_from}, [0.4, 0.0, 0.3])
+    p["phase"] = PUSH_PHASE
+    cur = step(p, TO_CENTRE, {"board": BOARD, "block": block}, ee)
+    assert not isinstance(cur, Missing)
+    return cur
+
+
+def test_diagonal_push_comes_down_clear_of_the_block() -> None:
+    # toward the centre from the top right: u = (0.71, −0.71), where the box's half extent
+    # projected with signs (0.02·0.71 − 0.02·0.71) is 0 and the fingers came down on its corner
+    block = obj("block", [0.45, 0.1, 0.02], [0.02, 0.02, 0.02])
+    cur = step(new_progress(), TO_CENTRE, {"board": BOARD, "block": block}, [0.4, 0.0, 0.3])
+    assert isinstance(cur, Current) and cur.phase.name == "hover" and cur.phase.target is not None
+    pre = cur.phase.target[:2]
+    gap = np.maximum(np.abs(pre - block.center[:2]) - block.half_extent[:2], 0.0)
+    assert np.all(gap >= CLOSED_FINGERS_HALF_M) and float(np.linalg.norm(gap)) > 0.03
+
+
+def test_push_stops_once_the_block_is_past_its_goal() -> None:
+    start = obj("block", [0.45, 0.0, 0.02], [0.02, 0.02, 0.02])  # pushed along +x to (0.55, 0)
+    past = obj("block", [0.585, 0.0, 0.02], [0.02, 0.02, 0.02])  # struck, slid 3.5 cm on
+    cur = pushing(past, [0.545, 0.0, 0.02], start)
+    assert isinstance(cur, Current) and cur.phase.name == "lift"  # not pushed on from behind
+    short = obj("block", [0.515, 0.0, 0.02], [0.02, 0.02, 0.02])
+    cur = pushing(short, [0.475, 0.0, 0.02], start)
+    assert isinstance(cur, Current) and cur.phase.name == "push"
+
+
+def test_push_with_the_fingers_ahead_of_the_block_is_reapproached() -> None:
+    start = obj("block", [0.45, 0.0, 0.02], [0.02, 0.02, 0.02])
+    slipped = obj("block", [0.48, 0.01, 0.02], [0.02, 0.02, 0.02])  # the fingers went past it
+    cur = pushing(slipped, [0.52, 0.0, 0.02], start)
+    assert isinstance(cur, Current) and cur.phase.name == "raise"
+
+
+# dev seed 35, move_blocks_to_areas: the pink block pushed along +y toward the bottom right
+# corner (goal ≈ (0.66, 0.12)); the camera saw only a 1.5 mm sliver of its +x edge past the hand
+SEED35_FULL = GroundedObject(
+    "block", np.array([0.6694, -0.106, 0.0205]), np.array([0.6501, -0.1255, 0.0]),
+    np.array([0.6886, -0.0865, 0.0411]), 107,
+)  # fmt: skip
+SEED35_SLIVER = GroundedObject(
+    "block", np.array([0.70, -0.0298, 0.0177]), np.array([0.6993, -0.0482, 0.0]),
+    np.array([0.7008, -0.0113, 0.0355]), 23,
+)  # fmt: skip
+SEED35_EE = np.array([0.6804, -0.1002, 0.0201])  # the block truly at (0.682, −0.034)
+EYE = np.array([0.95, 0.0, 0.85])  # the sim's camera
+
+
+def test_dev_seed_35_push_goes_on_when_the_hand_hides_most_of_the_block() -> None:
+    board = obj("board", [0.5513, 0.0026, 0.002], [0.1625, 0.1768, 0.002])
+    subs = [SubTask(verb="push", target="block", destination="board:bottom_right")]
+    seen = complete_hidden(SEED35_SLIVER, SEED35_FULL, SEED35_EE, EYE, 0.15)
+    assert abs(float(seen.center[0]) - 0.682) < 0.005  # the sliver alone: 1.8 cm off
+    for block, phase in ((seen, "push"), (SEED35_SLIVER, "raise")):
+        p = new_progress()
+        step(p, subs, {"board": board, "block": SEED35_FULL}, [0.6695, -0.106, 0.1423])
+        p["phase"] = PUSH_PHASE
+        cur = step(p, subs, {"board": board, "block": block}, list(SEED35_EE))
+        # the raw sliver lies 4 cm beside the fingers: taken as off the line, the push was
+        # given up and re-approached (three times on this seed, out of steps at the end)
+        assert isinstance(cur, Current) and cur.phase.name == phase
 
 
 def test_region_points_follow_the_image_convention() -> None:

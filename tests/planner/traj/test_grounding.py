@@ -6,7 +6,13 @@ import numpy as np
 import pytest
 
 from services.common.schemas import Box
-from services.planner.traj.grounding import GroundingError, ground_box, ground_boxes
+from services.planner.traj.grounding import (
+    GroundedObject,
+    GroundingError,
+    complete_hidden,
+    ground_box,
+    ground_boxes,
+)
 from tests.planner.traj.scene import TABLE_Z, camera, project_box, render_depth
 
 W = H = 128
@@ -105,3 +111,28 @@ def test_floor_beyond_the_table_edge_is_not_the_object() -> None:
     obj = ground_box(box, floored, cam, table_z=TABLE_Z)
     assert obj.lo[2] >= TABLE_Z - 1e-6 and abs(obj.hi[2] - HI[2]) < 0.01
     assert np.allclose(obj.center[:2], (LO[:2] + HI[:2]) / 2, atol=0.015)
+
+
+def _box(lo: list[float], hi: list[float], n: int = 50) -> GroundedObject:
+    a, b = np.asarray(lo), np.asarray(hi)
+    return GroundedObject("block", (a + b) / 2, a, b, n)
+
+
+def test_partial_sighting_is_completed_on_the_side_the_hand_hides() -> None:
+    eye = np.array([0.95, 0.0, 0.85])
+    full = _box([0.43, -0.02, 0.0], [0.47, 0.02, 0.04], 100)
+    # the hand just on the robot's side of the block: its shadow hides the block's −x half
+    half = _box([0.452, -0.02, 0.0], [0.472, 0.02, 0.04])
+    done = complete_hidden(half, full, np.array([0.46, 0.0, 0.02]), eye, 0.15)
+    assert np.allclose(done.lo, [0.432, -0.02, 0.0]) and np.allclose(done.hi, half.hi)
+    # beside it along y: the missing part is on the hand's side
+    side = _box([0.43, 0.0, 0.0], [0.47, 0.02, 0.04])
+    done = complete_hidden(side, full, np.array([0.45, -0.06, 0.02]), eye, 0.15)
+    assert np.isclose(done.lo[1], -0.02) and np.isclose(done.hi[1], 0.02)
+    # far from the hand, or flat (a board, a spill being wiped): a sighting is what it is
+    assert complete_hidden(half, full, np.array([0.7, 0.2, 0.2]), eye, 0.15) is half
+    flat_full, flat = (
+        _box([0.4, -0.1, 0.0], [0.5, 0.1, 0.002]),
+        _box([0.45, -0.1, 0.0], [0.5, 0.1, 0.002]),
+    )
+    assert complete_hidden(flat, flat_full, np.array([0.45, 0.0, 0.05]), eye, 0.15) is flat
