@@ -69,7 +69,7 @@ eval: $(STAMP)
 	for t in $(TASKS); do \
 	  $(EVAL) --tasks $$t --methods $(ABLATE) --inputs goal --seeds test:10 --gifs 0 || exit 1; \
 	done
-	$(EVAL) --tasks new --methods vlmpc --inputs language --seeds test:10
+	$(EVAL) --tasks new --methods vlmpc,vlmpc-prior --inputs language --seeds test:10
 	$(BIN)/python -m services.eval report --name protocol-v2 --runs-dir results --readme README.md
 
 compose-check:
