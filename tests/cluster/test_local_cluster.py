@@ -11,22 +11,19 @@ lost or repeated, and with the same outcome — success, steps, every action —
 from __future__ import annotations
 
 import asyncio
-import contextlib
-import os
 import uuid
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
 import pytest
-import redis
 
 from services.common.planner_api import EpisodeCreate
 from services.common.seeds import split_seeds
 from services.eval.pool import PlannerPool
 from services.launcher import Stack
+from tests.redis_keys import REDIS_URL, delete_keys, redis_up
 
-REDIS_URL = os.environ.get("REDIS_URL", "redis://127.0.0.1:6379/0")
 PORTS = {"sim": 18501, "sim-2": 18502, "vlm_gateway": 18503, "predictor": 18504,
          "planner": 18505, "planner-2": 18506}  # fmt: skip
 SEEDS = split_seeds("dev", 10)
@@ -34,14 +31,7 @@ TASK, METHOD, MAX_STEPS = "push_button", "vlmpc-prior", 12  # one action per ste
 IN_FLIGHT = 4
 
 
-def _redis_up() -> bool:
-    try:
-        return bool(redis.Redis.from_url(REDIS_URL, socket_timeout=0.5).ping())
-    except (redis.RedisError, OSError):
-        return False
-
-
-pytestmark = pytest.mark.skipif(not _redis_up(), reason=f"no Redis at {REDIS_URL}")
+pytestmark = pytest.mark.skipif(not redis_up(), reason=f"no Redis at {REDIS_URL}")
 
 
 @pytest.fixture(scope="module")
@@ -58,11 +48,7 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
     }
     with Stack(ports=PORTS, env=env, log_dir=tmp / "logs", ready_timeout_s=300) as stack:
         yield stack
-    r = redis.Redis.from_url(REDIS_URL)
-    with contextlib.suppress(redis.RedisError, OSError):
-        for key in r.scan_iter(f"{prefix}:*"):
-            r.delete(key)
-    r.close()
+    delete_keys(f"{prefix}:*")
 
 
 @dataclass

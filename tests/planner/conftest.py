@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
-import os
 import uuid
 from collections.abc import AsyncIterator, Iterator
 from contextlib import AsyncExitStack
@@ -12,7 +10,6 @@ from pathlib import Path
 
 import httpx
 import pytest
-import redis
 from fastapi import FastAPI
 
 from services.common.gateway_api import GatewayClient
@@ -23,8 +20,7 @@ from services.planner.base import Clients
 from services.planner.settings import PlannerSettings
 from services.sim.app import create_app as create_sim_app
 from services.vlm_gateway.app import create_app as create_gateway_app
-
-REDIS_URL = os.environ.get("REDIS_URL", "redis://127.0.0.1:6379/0")
+from tests.redis_keys import delete_keys
 
 
 @dataclass
@@ -65,8 +61,4 @@ def prefix() -> Iterator[str]:
     """A Redis key prefix of its own, its keys deleted afterwards."""
     p = f"vlmpc-test:planner:{uuid.uuid4().hex[:8]}:"
     yield p
-    r = redis.Redis.from_url(REDIS_URL)
-    with contextlib.suppress(redis.RedisError, OSError):
-        for key in r.scan_iter(f"{p}*"):
-            r.delete(key)
-    r.close()
+    delete_keys(f"{p}*")

@@ -16,7 +16,6 @@ from typing import Any
 
 import httpx
 import pytest
-import redis
 
 from services.common.planner_api import EpisodeCreate, PlannerClient, PlannerError
 from services.common.sim_api import SimClient
@@ -24,7 +23,8 @@ from services.planner.app import create_app
 from services.planner.settings import PlannerSettings
 from services.planner.sim_pool import SimPool
 from services.sim.app import create_app as create_sim_app
-from tests.planner.conftest import REDIS_URL, LocalStack
+from tests.planner.conftest import LocalStack
+from tests.redis_keys import REDIS_URL, redis_up
 
 CASES = [
     {"task": "push_button", "method": "vlmpc-oracle", "seed": 3, "max_steps": 6,
@@ -140,13 +140,6 @@ async def test_a_busy_episode_answers_409_with_retry_after(local_stack: LocalSta
     assert (await pc.step(ep.id)).step == 1
 
 
-def _redis_up() -> bool:
-    try:
-        return bool(redis.Redis.from_url(REDIS_URL, socket_timeout=0.5).ping())
-    except (redis.RedisError, OSError):
-        return False
-
-
 @contextlib.asynccontextmanager
 async def _replica(
     stack: LocalStack, settings: PlannerSettings
@@ -160,7 +153,7 @@ async def _replica(
         yield pc, app
 
 
-@pytest.mark.skipif(not _redis_up(), reason=f"no Redis at {REDIS_URL}")
+@pytest.mark.skipif(not redis_up(), reason=f"no Redis at {REDIS_URL}")
 async def test_replicas_share_episodes_through_redis(
     local_stack: LocalStack, tmp_path: Path, prefix: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:

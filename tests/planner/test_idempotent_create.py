@@ -15,8 +15,9 @@ from services.common.planner_api import EpisodeCreate
 from services.eval.pool import PlannerPool
 from services.planner.idempotency import fingerprint
 from services.planner.settings import PlannerSettings
-from tests.planner.conftest import REDIS_URL, LocalStack
-from tests.planner.test_failover import _redis_up, _replica
+from tests.planner.conftest import LocalStack
+from tests.planner.test_failover import _replica
+from tests.redis_keys import REDIS_URL, redis_up
 
 CASE = {"task": "put_in_bowl", "method": "traj-straight", "seed": 4, "max_steps": 6}
 
@@ -92,7 +93,7 @@ async def test_the_pool_retries_a_lost_create_without_an_orphan(local_stack: Loc
     assert await states.ids() == [ep.id] and _envs(local_stack) == envs + 1
 
 
-@pytest.mark.skipif(not _redis_up(), reason=f"no Redis at {REDIS_URL}")
+@pytest.mark.skipif(not redis_up(), reason=f"no Redis at {REDIS_URL}")
 async def test_replicas_share_keys_through_redis(
     local_stack: LocalStack,
     tmp_path: Path,

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import os
 import shutil
 import subprocess
 import time
@@ -18,34 +17,23 @@ import redis
 from services.common.gateway_api import GatewayClient, GatewayError, LocalizeRequest
 from services.vlm_gateway.cache import LRUStore, SingleFlightCache
 from services.vlm_gateway.settings import GatewaySettings
+from tests.redis_keys import REDIS_URL, delete_keys, redis_up
 from tests.vlm_gateway.conftest import gateway, metric, png, request, scene_image
 from tests.vlm_gateway.fakes import FakeOpenAI, Reply, free_port, serve
 from tests.vlm_gateway.test_upstream import KEY_ENV, SECRET, answer_for
 
-REDIS_URL = os.environ.get("REDIS_URL", "redis://127.0.0.1:6379/0")
 IMAGE = png(scene_image())
 OTHER = png(scene_image(parts={"cube": (30, 30, 40, 40), "gripper": (5, 5, 15, 15)}))
 
 
-def _redis_up(url: str) -> bool:
-    try:
-        return bool(redis.Redis.from_url(url, socket_timeout=0.5).ping())
-    except (redis.RedisError, OSError):
-        return False
-
-
-needs_redis = pytest.mark.skipif(not _redis_up(REDIS_URL), reason=f"no Redis at {REDIS_URL}")
+needs_redis = pytest.mark.skipif(not redis_up(REDIS_URL), reason=f"no Redis at {REDIS_URL}")
 
 
 @pytest.fixture
 def namespace() -> Iterator[str]:
     ns = f"vlmgw-test:{uuid.uuid4().hex}"
     yield ns
-    r = redis.Redis.from_url(REDIS_URL)
-    with contextlib.suppress(redis.RedisError, OSError):
-        for key in r.scan_iter(f"{ns}:*"):
-            r.delete(key)
-    r.close()
+    delete_keys(f"{ns}:*")
 
 
 @pytest.fixture
@@ -181,7 +169,7 @@ async def throwaway_redis() -> AsyncIterator[tuple[str, subprocess.Popen[bytes]]
     url = f"redis://127.0.0.1:{port}/0"
     try:
         deadline = time.monotonic() + 10
-        while not _redis_up(url):
+        while not redis_up(url):
             if time.monotonic() > deadline:
                 raise RuntimeError("throwaway redis did not start")
             await asyncio.sleep(0.05)
