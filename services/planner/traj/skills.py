@@ -11,13 +11,14 @@ grounded objects (positions and extents from depth), never simulator state.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
 from services.planner.traj.grounding import GroundedObject
 from services.planner.traj.places import OFF_TABLE, off_table_goal, region_point, sweep_points
+from services.planner.traj.push_route import push_route
 
 PUSH_Z_M = 0.02  # fingertips at most this high above the table when pushing
 CLOSED_FINGERS_HALF_M = np.array([0.011, 0.023])
@@ -34,6 +35,9 @@ turns it), so these too are sampled with the narrow σ_r."""
 LOCK_AWAY_M = 0.15  # a static object's sighting improves only while the hand is this far away
 PUSH_ADVANCE_M = 0.05  # a steered push aims this far past the point behind the object
 PUSH_PHASE = 3  # raise, hover, descend, push, lift: the object is still until this one
+PUSH_LEG_PHASES = 5  # ... the phases of one leg of a push route
+PUSH_APPROACH_M = 0.03  # the fingers come down this far behind the contact point
+STANDS_M = 0.01  # taller than this above the table: pushed around, not over
 PUSH_SPEED_M = 0.02  # fingertip travel per action while pushing ...
 PUSH_SLOW_M = 0.01  # ... and within PUSH_SLOW_NEAR_M of the goal, where a struck block slides
 PUSH_BACK_OFF_M = 0.015  # the lift after a push draws back from the object as it rises
@@ -198,27 +202,77 @@ def push_goal(sub: Any, c: SkillContext) -> np.ndarray:
     return region_point(d, region) if region else np.asarray(d.center[:2])
 
 
+def _others(sub: Any, c: SkillContext, dest: str) -> tuple[np.ndarray, np.ndarray]:
+    """Extents (M, 2) of what stands on the table besides the pushed object and its destination
+    (flat things — areas, spills — are pushed over, not around)."""
+    skip = {sub.target, dest, "gripper"}
+    obs = [o for n, o in c.objects.items() if n not in skip and o.hi[2] - c.table_z > STANDS_M]
+    lo = np.array([o.lo[:2] for o in obs]).reshape(-1, 2)
+    hi = np.array([o.hi[:2] for o in obs]).reshape(-1, 2)
+    return lo, hi
+
+
+def _contact(o: GroundedObject, u: np.ndarray) -> float:
+    """Centre to fingertip point in contact: the supports of the box and the fingers along u."""
+    return float((np.abs(o.half_extent[:2]) + CLOSED_FINGERS_HALF_M) @ np.abs(u))
+
+
+def _push_leg(sub: Any, c: SkillContext, leg: int, route: list[np.ndarray], dest: str) -> None:
+    """Start leg ``leg`` of the route: its line from where the object is now, and a fresh look
+    at the object (it has moved since the last leg's lock)."""
+    c.memory.pop(f"locked:{sub.target}", None)
+    o = c.locked(sub.target)
+    goal = np.asarray(route[leg])
+    d = goal - o.center[:2]
+    u = d / max(float(np.linalg.norm(d)), 1e-9)
+    c.memory["push_line"] = [goal.tolist(), u.tolist(), _contact(o, u)]
+    c.memory["push_leg"] = leg
+
+
 @skill("push", "slide", "move")
 def push(sub: Any, c: SkillContext) -> list[Phase]:
-    """Rise clear of the table, come down behind the object on the line to its goal, push, lift.
+    """Rise clear of the table, come down behind the object on the line to its goal, push, lift;
+    around what stands in the way, in two such legs through a via point (``push_route``).
 
     The rise is reached at once from above; a retry starts beside the object at push height,
     and a hover planned from there sweeps the hand through it. To a place on the table the push
     is steered: each re-plan aims at the point just behind the object as it is now, on its line
-    to the goal, a little ahead, until the object is there (or past it); if the fingers fall
-    off that line, or get ahead of the object, the attempt is re-planned from the approach. Off
-    the table the line is fixed (the object is to leave it, not to stop anywhere)."""
+    to the leg's goal, a little ahead, until the object is there (or past it); if the fingers
+    fall off that line, or get ahead of the object, the attempt is re-planned from the approach.
+    Off the table the line is fixed (the object is to leave it, not to stop anywhere)."""
     if not sub.destination:
         return press(sub, c)
-    # still until the fingers touch it, and half hidden by the hand coming down behind it
-    o = c.locked(sub.target) if c.phase_index < PUSH_PHASE else c.obj(sub.target)
-    if "push_line" not in c.memory:
+    on_table = str(sub.destination) != OFF_TABLE
+    dest = str(sub.destination).partition(":")[0]
+    leg, local = divmod(c.phase_index, PUSH_LEG_PHASES)
+    if "push_route" not in c.memory:
+        o = c.locked(sub.target)
         goal = push_goal(sub, c)
-        d = goal - o.center[:2]
-        u = d / max(float(np.linalg.norm(d)), 1e-9)
-        # centre to fingertip point in contact: the supports of the box and the fingers along u
-        contact = float((np.abs(o.half_extent[:2]) + CLOSED_FINGERS_HALF_M) @ np.abs(u))
-        c.memory["push_line"] = [goal.tolist(), u.tolist(), contact]
+        route = [goal]
+        if on_table:
+            d = goal - o.center[:2]
+            u = d / max(float(np.linalg.norm(d)), 1e-9)
+            lo, hi = _others(sub, c, dest)
+            behind = _contact(o, u) + PUSH_APPROACH_M
+            route = push_route(o.center[:2], goal, o.half_extent[:2], behind, lo, hi,
+                               c.table_lo, c.table_hi)  # fmt: skip
+        c.memory["push_route"] = [np.asarray(p).tolist() for p in route]
+    route = [np.asarray(p) for p in c.memory["push_route"]]
+    leg = min(leg, len(route) - 1)
+    if c.memory.get("push_leg") != leg:
+        _push_leg(sub, c, leg, route, dest)
+    phases = _push_phases(sub, c, local, on_table, dest)
+    # the other legs hold their places in the list: the ones done, and the ones to come (their
+    # sub-goals are made when each starts, from where the object is then)
+    done = [replace(ph, name=f"{ph.name}{k}") for k in range(leg) for ph in phases]
+    later = [replace(ph, name=f"{ph.name}{k}") for k in range(leg + 1, len(route)) for ph in phases]
+    return done + phases + later
+
+
+def _push_phases(sub: Any, c: SkillContext, local: int, on_table: bool, dest: str) -> list[Phase]:
+    """One leg: raise, hover behind the object, descend, push along the leg's line, lift."""
+    # still until the fingers touch it, and half hidden by the hand coming down behind it
+    o = c.locked(sub.target) if local < PUSH_PHASE else c.obj(sub.target)
     # the tallest sighting: a half-hidden object looks lower, never higher
     height = max(float(o.hi[2] - c.table_z), float(c.memory.get("push_height_m", 0.0)))
     c.memory["push_height_m"] = height
@@ -226,11 +280,9 @@ def push(sub: Any, c: SkillContext) -> list[Phase]:
     goal, u = np.asarray(goal), np.asarray(u)
     z = c.table_z + float(np.clip(0.6 * height, 0.008, PUSH_Z_M))
     hover = z + c.hover_m * 0.7
-    on_table = str(sub.destination) != OFF_TABLE
-    dest = str(sub.destination).partition(":")[0]
     ig = (sub.target, dest)
-    pre = o.center[:2] - u * (contact + 0.03)
-    hidden = c.phase_index == PUSH_PHASE and sub.target not in c.fresh
+    pre = o.center[:2] - u * (contact + PUSH_APPROACH_M)
+    hidden = local == PUSH_PHASE and sub.target not in c.fresh
     # hidden behind the hand pushing it, it is where the fingers push it, on the line
     reckoned = c.ee[:2] + u * contact
     if on_table:
