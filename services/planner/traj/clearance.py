@@ -26,6 +26,12 @@ FINGERS_BELOW_M = 0.011  # the fingertips' lowest point below the fingertip poin
 TRANSIT_PHASES = frozenset({"hover", "carry"})
 
 
+def box_distance(p: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Distance (..., M) of points (..., D) from M axis-aligned boxes (M, D) (0 inside)."""
+    gap = np.maximum(np.maximum(lo - p[..., None, :], p[..., None, :] - hi), 0.0)
+    return np.linalg.norm(gap, axis=-1)
+
+
 @dataclass(frozen=True)
 class Held:
     """What the closed hand carries: its half extent and how far its bottom hangs below the
@@ -65,9 +71,9 @@ def clear_of_goal(
     that ΣV rewards. Boxes that cannot give way on any side keep their extent."""
     lo, hi = np.array(lo, float).reshape(-1, 3), np.array(hi, float).reshape(-1, 3)
     g = np.asarray(goal, float)
+    dist = box_distance(g, lo, hi)
     for k in range(len(lo)):
-        gap = np.maximum(np.maximum(lo[k] - g, g - hi[k]), 0.0)
-        if float(np.linalg.norm(gap)) >= margin_m:
+        if float(dist[k]) >= margin_m:
             continue
         # moving the face toward the goal on axis a, from below (lo) or from above (hi)
         need_lo = g + margin_m - lo[k]  # lo' = g + margin (box beyond the goal)

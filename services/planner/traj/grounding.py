@@ -16,6 +16,7 @@ import numpy as np
 from services.common.geometry import Camera
 from services.common.schemas import Box
 
+GRIPPER = "gripper"  # the hand's label among the localised objects
 MIN_POINTS = 3
 """Fewer valid pixels than this and a box cannot be grounded."""
 ROBOT_RADIUS_M = 0.1  # the hand (about 20 cm wide) and the arm around the base–hand line

@@ -36,6 +36,7 @@ from services.planner.traj.controller import (
     record_plan,
 )
 from services.planner.traj.grounding import (
+    GRIPPER,
     GroundedObject,
     GroundingError,
     complete_hidden,
@@ -51,7 +52,6 @@ from services.planner.traj.skills import (
 from services.planner.traj.viz import value_map_picture
 
 VOCABULARY = Path(__file__).resolve().parents[2] / "common" / "vocabulary.json"
-GRIPPER = "gripper"
 MAX_MISSING = 3  # re-plans without seeing a needed object before its sub-task is skipped
 SETTLE_PLANS = 1  # holds after the last sub-task before the planner says it is done
 

@@ -12,18 +12,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from services.planner.traj.clearance import box_distance
+
 CLEAR_MARGIN_M = 0.008  # beyond touching: a pushed block turns a little and drifts off its line
 MIN_LEG_M = 0.06  # shorter legs cannot be steered: the push stops within 2 cm, a block slides
 MAX_DETOUR = 1.6  # a route at most this much longer than the straight push
 VIA_STEP_M = 0.02  # via candidates on this grid over the table
 VIA_INSET_M = 0.05  # ... this far inside its edges
 SAMPLE_M = 0.01  # clearance checked this often along a leg
-
-
-def box_distance(p: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """Distance (..., M) of points (..., 2) from M axis-aligned boxes (M, 2) in x, y (0 inside)."""
-    gap = np.maximum(np.maximum(lo - p[..., None, :], p[..., None, :] - hi), 0.0)
-    return np.linalg.norm(gap, axis=-1)
 
 
 def _leg_points(a: np.ndarray, b: np.ndarray, behind_m: float) -> np.ndarray:

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from services.planner.traj.grounding import GroundedObject
+from services.planner.traj.grounding import GRIPPER, GroundedObject
 from services.planner.traj.places import OFF_TABLE, off_table_goal, region_point, sweep_points
 from services.planner.traj.push_route import push_route
 
@@ -205,7 +205,7 @@ def push_goal(sub: Any, c: SkillContext) -> np.ndarray:
 def _others(sub: Any, c: SkillContext, dest: str) -> tuple[np.ndarray, np.ndarray]:
     """Extents (M, 2) of what stands on the table besides the pushed object and its destination
     (flat things — areas, spills — are pushed over, not around)."""
-    skip = {sub.target, dest, "gripper"}
+    skip = {sub.target, dest, GRIPPER}
     obs = [o for n, o in c.objects.items() if n not in skip and o.hi[2] - c.table_z > STANDS_M]
     lo = np.array([o.lo[:2] for o in obs]).reshape(-1, 2)
     hi = np.array([o.hi[:2] for o in obs]).reshape(-1, 2)
@@ -217,14 +217,18 @@ def _contact(o: GroundedObject, u: np.ndarray) -> float:
     return float((np.abs(o.half_extent[:2]) + CLOSED_FINGERS_HALF_M) @ np.abs(u))
 
 
-def _push_leg(sub: Any, c: SkillContext, leg: int, route: list[np.ndarray], dest: str) -> None:
-    """Start leg ``leg`` of the route: its line from where the object is now, and a fresh look
-    at the object (it has moved since the last leg's lock)."""
-    c.memory.pop(f"locked:{sub.target}", None)
+def _unit(d: np.ndarray) -> np.ndarray:
+    return d / max(float(np.linalg.norm(d)), 1e-9)
+
+
+def _push_leg(sub: Any, c: SkillContext, leg: int, route: list[np.ndarray]) -> None:
+    """Start leg ``leg`` of the route: its line from where the object is now; after the first
+    leg with a fresh look at the object (it has moved since the last leg's lock)."""
+    if leg > 0:
+        c.memory.pop(f"locked:{sub.target}", None)
     o = c.locked(sub.target)
     goal = np.asarray(route[leg])
-    d = goal - o.center[:2]
-    u = d / max(float(np.linalg.norm(d)), 1e-9)
+    u = _unit(goal - o.center[:2])
     c.memory["push_line"] = [goal.tolist(), u.tolist(), _contact(o, u)]
     c.memory["push_leg"] = leg
 
@@ -250,8 +254,7 @@ def push(sub: Any, c: SkillContext) -> list[Phase]:
         goal = push_goal(sub, c)
         route = [goal]
         if on_table:
-            d = goal - o.center[:2]
-            u = d / max(float(np.linalg.norm(d)), 1e-9)
+            u = _unit(goal - o.center[:2])
             lo, hi = _others(sub, c, dest)
             behind = _contact(o, u) + PUSH_APPROACH_M
             route = push_route(o.center[:2], goal, o.half_extent[:2], behind, lo, hi,
@@ -260,7 +263,7 @@ def push(sub: Any, c: SkillContext) -> list[Phase]:
     route = [np.asarray(p) for p in c.memory["push_route"]]
     leg = min(leg, len(route) - 1)
     if c.memory.get("push_leg") != leg:
-        _push_leg(sub, c, leg, route, dest)
+        _push_leg(sub, c, leg, route)
     phases = _push_phases(sub, c, local, on_table, dest)
     # the other legs hold their places in the list: the ones done, and the ones to come (their
     # sub-goals are made when each starts, from where the object is then)
@@ -307,7 +310,7 @@ def _push_phases(sub: Any, c: SkillContext, local: int, on_table: bool, dest: st
             return False
         if on_table:  # the fingers beside, or ahead of, not behind the object
             at = reckoned if hidden else q.center[:2]
-            w = (goal - at) / max(float(np.linalg.norm(goal - at)), 1e-9)
+            w = _unit(goal - at)
             rel = c.ee[:2] - at
             beside = abs(float(rel[0] * w[1] - rel[1] * w[0])) > PUSH_OFF_LINE_M + 0.01
             return beside or float(rel @ w) > 0
