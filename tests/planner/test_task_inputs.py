@@ -155,3 +155,25 @@ async def test_traj_straight_plans_only_the_straight_segment(
         off = (pts - p0) - np.outer((pts - p0) @ u, u)
         assert np.abs(off).max() < 2e-3
     assert res.status in ("success", "failed")
+
+
+@pytest.mark.parametrize("search", [False, True])
+async def test_traj_vlmpc_pushes_along_the_line_and_searches_the_free_moves(
+    stack: tuple[PlannerClient, Recording, SimClient], search: bool
+) -> None:
+    pc, _, _ = stack
+    params = {"traj_contact_search": True} if search else {}
+    ep = await pc.create_episode(
+        EpisodeCreate(task="move_to_area", method="traj-vlmpc", seed=2, max_steps=18, params=params)
+    )
+    while not (await pc.step(ep.id)).done:
+        pass
+    planned = [t for t in (await pc.trace(ep.id)).steps if "candidates" in t]
+    count = {t["phase"]: t["decision"]["candidates"] for t in planned}
+    assert count["hover"] > 1 and "push" in count
+    # the contact phases take the skill's straight line unless the search is asked for
+    assert all(
+        (t["decision"]["candidates"] > 1) == search
+        for t in planned
+        if t["phase"] in ("push", "back")
+    )

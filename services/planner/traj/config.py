@@ -46,6 +46,11 @@ class TrajConfig(BaseSettings):
     include_straight: bool = Field(
         default=True, description="candidate 0 is the straight segment (an addition to the paper)"
     )
+    contact_search: bool = Field(
+        default=False,
+        description="sample the contact phases (push, draw back) too; off: their straight line "
+        "(a departure from the paper, docs/traj_vlmpc.md)",
+    )
 
     # --- §4.2 voxel value map ----------------------------------------------------------------
     voxels: int = Field(default=64, ge=8, le=256, description="voxels per axis of the map")

@@ -14,13 +14,12 @@ from services.planner.traj import articulated
 from services.planner.traj.config import TrajConfig
 from services.planner.traj.grounding import GroundedObject
 from services.planner.traj.places import OFF_TABLE
-from services.planner.traj.skills import SKILLS, Phase, SkillContext, reach
+from services.planner.traj.skills import PUSHED_NEAR_M, SKILLS, Phase, SkillContext, reach
 
 HOLDING_MIN_WIDTH_M = 0.004  # closed fingers wider than this hold something
 STALL_M = 0.003  # end effector moved less than this over a re-plan: blocked (pressed, pushing)
 KEEP_ACROSS_ATTEMPTS = ("hang_m", "tool_half_m", "push_height_m")
 STALL_NEAR_M = 0.04  # ... and it counts as arrival only this close to the sub-goal
-PUSHED_NEAR_M = 0.04  # a pushed object this close to its goal counts as there
 
 
 @dataclass(frozen=True)

@@ -252,7 +252,9 @@ class TrajVLMPC:
         seed = cfg.seed + ctx.seed
         narrow = cur.phase.name in VERTICAL_PHASES | CONTACT_PHASES
         scale = cfg.vertical_sigma_scale if narrow else 1.0
-        plan = plan_trajectory(ee, goal, lo, hi, cfg, seed, sigma_scale=scale)
+        contact = cur.phase.name in CONTACT_PHASES and not cfg.contact_search
+        plan_cfg = cfg.model_copy(update=STRAIGHT_ONLY) if contact else cfg
+        plan = plan_trajectory(ee, goal, lo, hi, plan_cfg, seed, sigma_scale=scale)
         timings.update(plan.timings_ms)
         step_m = min(cur.phase.speed_m or cfg.step_m, cfg.step_m, ctx.settings.max_step_m)
         actions = prefix_actions(plan.best_points, step_m, cfg.replan_every, cur.phase.grip)

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from services.planner.traj.clearance import box_distance
 from services.planner.traj.grounding import GRIPPER, GroundedObject
 from services.planner.traj.places import OFF_TABLE, off_table_goal, region_point, sweep_points
 from services.planner.traj.push_route import push_route
@@ -26,21 +27,25 @@ CLOSED_FINGERS_HALF_M = np.array([0.011, 0.023])
 to rest 3.1 cm ahead of the point along x, 4.3 cm along y (fingers side by side along y)."""
 PRESS_DEPTH_M = 0.014  # below the top face of a button
 PUSH_OFF_LINE_M = 0.025  # this far off the push line: re-approach
+PUSHED_NEAR_M = 0.04  # a pushed object this close to its goal counts as there
 VERTICAL_PHASES = frozenset({"raise", "descend", "lower", "press", "lift"})
 """Straight up or down from a hover point: nothing can stand between it and the target below,
 and a wide bend there only drags the fingers over the object (sampled with a narrow σ_r)."""
-CONTACT_PHASES = frozenset({"push"})
-"""The fingers against the object they move: a bend away from the line loses the object (or
-turns it), so these too are sampled with the narrow σ_r."""
+CONTACT_PHASES = frozenset({"push", "back"})
+"""The fingers against the object they move, or drawing back from it: a bend away from the line
+loses the object (or turns it), a bend into it flicks it away, so these too are sampled with the
+narrow σ_r."""
 LOCK_AWAY_M = 0.15  # a static object's sighting improves only while the hand is this far away
 PUSH_ADVANCE_M = 0.05  # a steered push aims this far past the point behind the object
-PUSH_PHASE = 3  # raise, hover, descend, push, lift: the object is still until this one
-PUSH_LEG_PHASES = 5  # ... the phases of one leg of a push route
-PUSH_APPROACH_M = 0.03  # the fingers come down this far behind the contact point
+PUSH_PHASE = 3  # raise, hover, descend, push, back, lift: the object is still until this one
+PUSH_LEG_PHASES = 6  # ... the phases of one leg of a push route
+PUSH_APPROACH_M = 0.03  # the fingers come down this far behind the contact point ...
+PUSH_APPROACH_NEAR_M = (0.02, 0.01)  # ... or this close, where a neighbour stands there
+FINGERS_CLEAR_M = 0.005  # the closed fingers come down at least this far from a neighbour
 STANDS_M = 0.01  # taller than this above the table: pushed around, not over
 PUSH_SPEED_M = 0.02  # fingertip travel per action while pushing ...
 PUSH_SLOW_M = 0.01  # ... and within PUSH_SLOW_NEAR_M of the goal, where a struck block slides
-PUSH_BACK_OFF_M = 0.015  # the lift after a push draws back from the object as it rises
+PUSH_BACK_OFF_M = 0.015  # after a push the fingers draw back this far from the object, then rise
 PUSH_SLOW_NEAR_M = 0.06  # on up to 4 cm at 2 cm per action, under 1 cm at 1 cm per action
 
 
@@ -217,6 +222,20 @@ def _contact(o: GroundedObject, u: np.ndarray) -> float:
     return float((np.abs(o.half_extent[:2]) + CLOSED_FINGERS_HALF_M) @ np.abs(u))
 
 
+def _approach(o: GroundedObject, u: np.ndarray, contact: float, lo: np.ndarray,
+              hi: np.ndarray) -> float:  # fmt: skip
+    """How far behind the contact point the fingers come down: the usual distance, or nearer
+    where the closed fingers would land on a neighbour there (a retried short push, a block
+    that came to rest beside another), else where they land farthest from one."""
+    options = (PUSH_APPROACH_M, *PUSH_APPROACH_NEAR_M)
+    if lo.shape[0] == 0:
+        return PUSH_APPROACH_M
+    pre = o.center[:2] - u * (contact + np.asarray(options))[:, None]
+    gap = box_distance(pre, lo - CLOSED_FINGERS_HALF_M, hi + CLOSED_FINGERS_HALF_M).min(axis=1)
+    clear = np.flatnonzero(gap >= FINGERS_CLEAR_M)
+    return options[int(clear[0]) if clear.size else int(np.argmax(gap))]
+
+
 def _unit(d: np.ndarray) -> np.ndarray:
     return d / max(float(np.linalg.norm(d)), 1e-9)
 
@@ -229,14 +248,19 @@ def _push_leg(sub: Any, c: SkillContext, leg: int, route: list[np.ndarray]) -> N
     o = c.locked(sub.target)
     goal = np.asarray(route[leg])
     u = _unit(goal - o.center[:2])
-    c.memory["push_line"] = [goal.tolist(), u.tolist(), _contact(o, u)]
+    contact = _contact(o, u)
+    approach = _approach(o, u, contact, *_others(sub, c, str(sub.destination).partition(":")[0]))
+    c.memory["push_line"] = [goal.tolist(), u.tolist(), contact, approach]
     c.memory["push_leg"] = leg
+    c.memory.pop("push_back", None)
+    c.memory["push_leg_unseen"] = leg > 0 and sub.target not in c.fresh
 
 
 @skill("push", "slide", "move")
 def push(sub: Any, c: SkillContext) -> list[Phase]:
-    """Rise clear of the table, come down behind the object on the line to its goal, push, lift;
-    around what stands in the way, in two such legs through a via point (``push_route``).
+    """Rise clear of the table, come down behind the object on the line to its goal, push, draw
+    back, lift; around what stands in the way, in two such legs through a via point
+    (``push_route``).
 
     The rise is reached at once from above; a retry starts beside the object at push height,
     and a hover planned from there sweeps the hand through it. To a place on the table the push
@@ -262,7 +286,10 @@ def push(sub: Any, c: SkillContext) -> list[Phase]:
         c.memory["push_route"] = [np.asarray(p).tolist() for p in route]
     route = [np.asarray(p) for p in c.memory["push_route"]]
     leg = min(leg, len(route) - 1)
-    if c.memory.get("push_leg") != leg:
+    # a leg after the first waits for a sighting of the object: pushed from the camera's side,
+    # it was hidden all the way, and its last sighting is where the previous leg began
+    unseen = c.memory.get("push_leg_unseen") and sub.target in c.fresh and local <= 1
+    if c.memory.get("push_leg") != leg or unseen:
         _push_leg(sub, c, leg, route)
     phases = _push_phases(sub, c, local, on_table, dest)
     # the other legs hold their places in the list: the ones done, and the ones to come (their
@@ -279,17 +306,33 @@ def _push_phases(sub: Any, c: SkillContext, local: int, on_table: bool, dest: st
     # the tallest sighting: a half-hidden object looks lower, never higher
     height = max(float(o.hi[2] - c.table_z), float(c.memory.get("push_height_m", 0.0)))
     c.memory["push_height_m"] = height
-    goal, u, contact = c.memory["push_line"]
+    goal, u, contact, approach = c.memory["push_line"]
     goal, u = np.asarray(goal), np.asarray(u)
     z = c.table_z + float(np.clip(0.6 * height, 0.008, PUSH_Z_M))
     hover = z + c.hover_m * 0.7
     ig = (sub.target, dest)
-    pre = o.center[:2] - u * (contact + PUSH_APPROACH_M)
+    pre = o.center[:2] - u * (contact + approach)
     hidden = local == PUSH_PHASE and sub.target not in c.fresh
+    # where the fingers draw back to: fixed when the push ends (a point taken from the hand at
+    # each re-plan would run ahead of it)
+    back = c.ee[:2] - u * PUSH_BACK_OFF_M
+    if local == PUSH_PHASE + 1:
+        back = np.asarray(c.memory.setdefault("push_back", back.tolist()))
     # hidden behind the hand pushing it, it is where the fingers push it, on the line
     reckoned = c.ee[:2] + u * contact
+    kept = c.memory.get(f"locked:{sub.target}")
+    full = np.subtract(kept[2], kept[1]) if kept else None
+
+    def where(q: GroundedObject | None) -> np.ndarray:
+        """The object's centre as this image shows it; where the fingers push it when it is
+        hidden, or seen only as a sliver (under half its size along an axis: the part beside
+        the hand grounds centimetres off, and a push was called lost on it)."""
+        if hidden or q is None or (full is not None and bool(np.any(q.hi - q.lo < 0.5 * full))):
+            return reckoned
+        return np.asarray(q.center[:2])
+
     if on_table:
-        q = reckoned if hidden else o.center[:2]
+        q = where(o)
         dist = float(np.linalg.norm(goal - q))
         v = (goal - q) / max(dist, 1e-9)
         end = q - v * contact + v * min(PUSH_ADVANCE_M, dist)
@@ -297,28 +340,35 @@ def _push_phases(sub: Any, c: SkillContext, local: int, on_table: bool, dest: st
     else:
         end, speed = goal - u * contact, PUSH_SPEED_M
 
+    def lost(at: np.ndarray) -> bool:
+        """The fingers beside, or ahead of, not behind the object on its way to the goal."""
+        w = _unit(goal - at)
+        rel = c.ee[:2] - at
+        beside = abs(float(rel[0] * w[1] - rel[1] * w[0])) > PUSH_OFF_LINE_M + 0.01
+        return beside or float(rel @ w) > 0
+
     def arrived(objs: dict[str, GroundedObject]) -> bool:
         """At the goal, or past it along the line: pushing on from behind only drives it away
-        (the verifier then asks for a new attempt from its other side)."""
-        q = objs.get(sub.target)
-        at = reckoned if hidden or q is None else q.center[:2]
-        return on_table and (float(np.linalg.norm(at - goal)) < 0.02 or float((goal - at) @ u) < 0)
+        (the verifier then asks for a new attempt from its other side). Near enough for the
+        verifier but lost: as close as this attempt gets it (a retry from there only turns it;
+        so near the goal, the direction to it swings with every centimetre of drift)."""
+        at = where(objs.get(sub.target))
+        dist = float(np.linalg.norm(at - goal))
+        past = float((goal - at) @ u) < 0
+        return on_table and (dist < 0.02 or past or (dist < PUSHED_NEAR_M and lost(at)))
 
     def off_line(objs: dict[str, GroundedObject]) -> bool:
         q = objs.get(sub.target)
         if q is None or arrived(objs):
             return False
-        if on_table:  # the fingers beside, or ahead of, not behind the object
-            at = reckoned if hidden else q.center[:2]
-            w = _unit(goal - at)
-            rel = c.ee[:2] - at
-            beside = abs(float(rel[0] * w[1] - rel[1] * w[0])) > PUSH_OFF_LINE_M + 0.01
-            return beside or float(rel @ w) > 0
+        if on_table:
+            return lost(where(q))
         rel = q.center[:2] - goal
         return abs(float(rel[0] * u[1] - rel[1] * u[0])) > PUSH_OFF_LINE_M
 
     # off the object, it is interference: a bend of the vertical moves goes away from it, not
-    # into it (a 5 mm sideways lift from beside a block flicks it 5 cm away)
+    # into it (a 5 mm sideways lift from beside a block flicks it 5 cm away); and the lift starts
+    # only once the fingers are off its face (a 3 mm bend of a lift still touching it did that)
     away = (dest,)
     return [
         Phase("raise", _at(c.ee[:2], max(float(c.ee[2]), hover)), 1.0, 0.02, ignore=away),
@@ -334,7 +384,8 @@ def _push_phases(sub: Any, c: SkillContext, local: int, on_table: bool, dest: st
             abort_when=off_line,
             speed_m=speed,
         ),
-        Phase("lift", _at(c.ee[:2] - u * PUSH_BACK_OFF_M, hover), 1.0, 0.02, ignore=away),
+        Phase("back", _at(back, z), 1.0, 0.005, ignore=ig, speed_m=PUSH_SLOW_M),
+        Phase("lift", _at(c.ee[:2], hover), 1.0, 0.02, ignore=away),
     ]
 
 

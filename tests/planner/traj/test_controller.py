@@ -17,7 +17,7 @@ from services.planner.traj.controller import (
 )
 from services.planner.traj.grounding import GroundedObject, complete_hidden
 from services.planner.traj.places import off_table_goal, region_point, sweep_points
-from services.planner.traj.skills import CLOSED_FINGERS_HALF_M, PUSH_PHASE
+from services.planner.traj.skills import CLOSED_FINGERS_HALF_M, PUSH_BACK_OFF_M, PUSH_PHASE
 
 CFG = TrajConfig()
 
@@ -108,7 +108,7 @@ def test_push_off_line_aborts_and_reapproaches() -> None:
     p = new_progress()
     cur = step(p, subs, {"board": board, "block": block}, [0.4, 0.0, 0.3])
     assert isinstance(cur, Current) and cur.phase.name == "hover"
-    goal, u, _ = p["memory"]["push_line"]
+    goal, u = p["memory"]["push_line"][:2]
     assert np.allclose(goal, [0.55, 0.0], atol=1e-6)
     pre = cur.phase.target
     assert pre is not None and float((np.asarray(pre[:2]) - block.center[:2]) @ np.asarray(u)) < 0
@@ -151,10 +151,44 @@ def test_push_stops_once_the_block_is_past_its_goal() -> None:
     start = obj("block", [0.45, 0.0, 0.02], [0.02, 0.02, 0.02])  # pushed along +x to (0.55, 0)
     past = obj("block", [0.585, 0.0, 0.02], [0.02, 0.02, 0.02])  # struck, slid 3.5 cm on
     cur = pushing(past, [0.545, 0.0, 0.02], start)
-    assert isinstance(cur, Current) and cur.phase.name == "lift"  # not pushed on from behind
+    assert isinstance(cur, Current) and cur.phase.name == "back"  # not pushed on from behind
     short = obj("block", [0.515, 0.0, 0.02], [0.02, 0.02, 0.02])
     cur = pushing(short, [0.475, 0.0, 0.02], start)
     assert isinstance(cur, Current) and cur.phase.name == "push"
+
+
+def test_a_push_lost_near_its_goal_ends_there_and_one_lost_far_off_is_retried() -> None:
+    start = obj("block", [0.45, 0.0, 0.02], [0.02, 0.02, 0.02])  # pushed along +x to (0.55, 0)
+    # drifted 2 cm sideways 2.8 cm short of the goal: the fingers are beside it as seen from the
+    # goal, yet it is within the verifier's 4 cm: done, not another attempt from scratch
+    near = obj("block", [0.53, 0.02, 0.02], [0.02, 0.02, 0.02])
+    cur = pushing(near, [0.49, 0.0, 0.02], start)
+    assert isinstance(cur, Current) and cur.phase.name == "back"
+    # the same loss 5.8 cm away is retried
+    far = obj("block", [0.50, 0.03, 0.02], [0.02, 0.02, 0.02])
+    cur = pushing(far, [0.46, 0.0, 0.02], start)
+    assert isinstance(cur, Current) and cur.phase_index < PUSH_PHASE
+
+
+def test_after_a_push_the_fingers_draw_back_off_the_block_before_they_rise() -> None:
+    start = obj("block", [0.45, 0.0, 0.02], [0.02, 0.02, 0.02])  # pushed along +x
+    there = obj("block", [0.55, 0.0, 0.02], [0.02, 0.02, 0.02])
+    p = new_progress()
+    step(p, TO_CENTRE, {"board": BOARD, "block": start}, [0.4, 0.0, 0.3])
+    p["phase"] = PUSH_PHASE
+    objs = {"board": BOARD, "block": there}
+    cur = step(p, TO_CENTRE, objs, [0.51, 0.0, 0.02])
+    assert isinstance(cur, Current) and cur.phase.name == "back" and cur.phase.target is not None
+    back = np.asarray(cur.phase.target)
+    # straight back along the line, at push height: off the block's face before any rise
+    assert np.allclose(back, [0.51 - PUSH_BACK_OFF_M, 0.0, back[2]]) and back[2] < 0.05
+    # ... to a point fixed when the push ended, not one that runs ahead of the hand
+    cur = step(p, TO_CENTRE, objs, [0.502, 0.001, 0.02])
+    assert isinstance(cur, Current) and np.allclose(cur.phase.target, back)
+    # there: straight up
+    cur = step(p, TO_CENTRE, objs, list(back))
+    assert isinstance(cur, Current) and cur.phase.name == "lift"
+    assert np.allclose(cur.phase.target[:2], back[:2]) and cur.phase.target[2] > 0.05
 
 
 def test_push_with_the_fingers_ahead_of_the_block_is_reapproached() -> None:
@@ -183,14 +217,16 @@ def test_dev_seed_35_push_goes_on_when_the_hand_hides_most_of_the_block() -> Non
     subs = [SubTask(verb="push", target="block", destination="board:bottom_right")]
     seen = complete_hidden(SEED35_SLIVER, SEED35_FULL, SEED35_EE, EYE, 0.15)
     assert abs(float(seen.center[0]) - 0.682) < 0.005  # the sliver alone: 1.8 cm off
-    for block, phase in ((seen, "push"), (SEED35_SLIVER, "raise")):
+    # the raw sliver lies 4 cm beside the fingers: taken as off the line, the push was given up
+    # and re-approached (three times on this seed, out of steps at the end). Completed, it is
+    # where the block is; left a sliver (under half the block's size), the push goes by where
+    # the fingers push it
+    for block in (seen, SEED35_SLIVER):
         p = new_progress()
         step(p, subs, {"board": board, "block": SEED35_FULL}, [0.6695, -0.106, 0.1423])
         p["phase"] = PUSH_PHASE
         cur = step(p, subs, {"board": board, "block": block}, list(SEED35_EE))
-        # the raw sliver lies 4 cm beside the fingers: taken as off the line, the push was
-        # given up and re-approached (three times on this seed, out of steps at the end)
-        assert isinstance(cur, Current) and cur.phase.name == phase
+        assert isinstance(cur, Current) and cur.phase.name == "push"
 
 
 def test_region_points_follow_the_image_convention() -> None:

@@ -115,3 +115,53 @@ def test_push_skill_runs_the_route_leg_by_leg() -> None:
 
 def test_a_push_too_short_to_go_round_anything_is_straight() -> None:
     assert len(route([0.45, -0.02], [0.45, 0.05], [[0.45, 0.0]])) == 1
+
+
+def test_fingers_come_down_nearer_where_a_neighbour_stands_behind() -> None:
+    board = obj("board", [0.55, 0.0, 0.002], [0.17, 0.17, 0.002])
+    block = obj("block", [0.55, -0.063, 0.024], [0.02, 0.02, 0.02])
+    # 4.6 cm to push toward -y; a neighbour stands where the fingers would usually come down
+    behind = obj("other", [0.55, 0.04, 0.024], [0.02, 0.02, 0.02])
+    objs = {"board": board, "block": block, "other": behind}
+    subs = [SubTask(verb="push", target="block", destination="board:left")]
+    ee = np.array([0.4, 0.0, 0.3])
+
+    def pre(objects: dict[str, GroundedObject]) -> np.ndarray:
+        p = new_progress()
+        cur = current_phase(p, subs, objects, set(objects), ee, 0.0, CFG)
+        assert isinstance(cur, Current) and cur.phase.name == "hover"
+        return np.asarray(cur.phase.target[:2])
+
+    alone = pre({"board": board, "block": block})
+    near = pre(objs)
+    d = lambda q: float(np.linalg.norm(q - block.center[:2]))  # noqa: E731
+    assert d(near) < d(alone) - 0.009  # nearer the block than the usual 3 cm behind it
+    # ... and the closed fingers there (1.1 × 2.3 cm half footprint) clear the neighbour
+    gap = np.maximum(np.maximum(behind.lo[:2] - near, near - behind.hi[:2]) - [0.011, 0.023], 0)
+    assert np.linalg.norm(gap) >= 0.005
+
+
+def test_a_later_leg_waits_for_a_sighting_of_the_object_it_pushed() -> None:
+    board = obj("board", [0.55, 0.0, 0.002], [0.17, 0.17, 0.002])
+    block = obj("block", [0.55, -0.22, 0.024], [0.02, 0.02, 0.02])
+    placed = obj("other", [0.553, -0.11, 0.024], [0.02, 0.02, 0.02])
+    objs = {"board": board, "block": block, "other": placed}
+    subs = [SubTask(verb="push", target="block", destination="board:center")]
+    p = new_progress()
+    current_phase(p, subs, objs, set(objs), np.array([0.4, 0.0, 0.3]), 0.0, CFG)
+    via, goal = (np.asarray(q) for q in p["memory"]["push_route"])
+    # the first leg pushed the block to the via point unseen (the hand hid it): the scene still
+    # holds it where it began, so the second leg's line is provisional ...
+    p["phase"] = PUSH_LEG_PHASES
+    ee = np.array([*via, 0.1])
+    unseen = set(objs) - {"block"}
+    current_phase(p, subs, objs, unseen, ee, 0.0, CFG)
+    assert p["memory"]["push_leg"] == 1 and p["memory"]["push_leg_unseen"]
+    # ... and at the first sighting it is taken again from where the block is
+    objs["block"] = obj("block", [*via, 0.024], [0.02, 0.02, 0.02])
+    cur = current_phase(p, subs, objs, set(objs), ee, 0.0, CFG)
+    assert isinstance(cur, Current) and not p["memory"]["push_leg_unseen"]
+    w = np.asarray(p["memory"]["push_line"][1])
+    assert np.allclose(w, (goal - via) / np.linalg.norm(goal - via))
+    pre = np.asarray(cur.phase.target[:2])
+    assert float((pre - via) @ w) < -0.03 and np.linalg.norm(pre - via) < 0.1
