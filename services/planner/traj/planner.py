@@ -136,6 +136,9 @@ class TrajVLMPC:
     def __init__(self, settings: PlannerSettings, config: TrajConfig | None = None) -> None:
         self.settings = settings
         self.cfg = config or TrajConfig(**settings.traj_params)
+        # the contact phases' plan: the straight line, unless they are searched too
+        search = self.cfg.contact_search
+        self.contact_cfg = self.cfg if search else self.cfg.model_copy(update=STRAIGHT_ONLY)
 
     async def _subtasks(
         self, ctx: EpisodeContext, timings: dict[str, float], answers: dict[str, Any]
@@ -252,8 +255,7 @@ class TrajVLMPC:
         seed = cfg.seed + ctx.seed
         narrow = cur.phase.name in VERTICAL_PHASES | CONTACT_PHASES
         scale = cfg.vertical_sigma_scale if narrow else 1.0
-        contact = cur.phase.name in CONTACT_PHASES and not cfg.contact_search
-        plan_cfg = cfg.model_copy(update=STRAIGHT_ONLY) if contact else cfg
+        plan_cfg = self.contact_cfg if cur.phase.name in CONTACT_PHASES else cfg
         plan = plan_trajectory(ee, goal, lo, hi, plan_cfg, seed, sigma_scale=scale)
         timings.update(plan.timings_ms)
         step_m = min(cur.phase.speed_m or cfg.step_m, cfg.step_m, ctx.settings.max_step_m)

@@ -33,8 +33,8 @@ VERTICAL_PHASES = frozenset({"raise", "descend", "lower", "press", "lift"})
 and a wide bend there only drags the fingers over the object (sampled with a narrow σ_r)."""
 CONTACT_PHASES = frozenset({"push", "back"})
 """The fingers against the object they move, or drawing back from it: a bend away from the line
-loses the object (or turns it), a bend into it flicks it away, so these too are sampled with the
-narrow σ_r."""
+loses the object (or turns it), a bend into it flicks it away. They take the skill's straight
+line (``TrajConfig.contact_search`` off), or, searched, the narrow σ_r."""
 LOCK_AWAY_M = 0.15  # a static object's sighting improves only while the hand is this far away
 PUSH_ADVANCE_M = 0.05  # a steered push aims this far past the point behind the object
 PUSH_PHASE = 3  # raise, hover, descend, push, back, lift: the object is still until this one
@@ -240,7 +240,7 @@ def _unit(d: np.ndarray) -> np.ndarray:
     return d / max(float(np.linalg.norm(d)), 1e-9)
 
 
-def _push_leg(sub: Any, c: SkillContext, leg: int, route: list[np.ndarray]) -> None:
+def _push_leg(sub: Any, c: SkillContext, leg: int, route: list[np.ndarray], dest: str) -> None:
     """Start leg ``leg`` of the route: its line from where the object is now; after the first
     leg with a fresh look at the object (it has moved since the last leg's lock)."""
     if leg > 0:
@@ -249,7 +249,7 @@ def _push_leg(sub: Any, c: SkillContext, leg: int, route: list[np.ndarray]) -> N
     goal = np.asarray(route[leg])
     u = _unit(goal - o.center[:2])
     contact = _contact(o, u)
-    approach = _approach(o, u, contact, *_others(sub, c, str(sub.destination).partition(":")[0]))
+    approach = _approach(o, u, contact, *_others(sub, c, dest))
     c.memory["push_line"] = [goal.tolist(), u.tolist(), contact, approach]
     c.memory["push_leg"] = leg
     c.memory.pop("push_back", None)
@@ -290,7 +290,7 @@ def push(sub: Any, c: SkillContext) -> list[Phase]:
     # it was hidden all the way, and its last sighting is where the previous leg began
     unseen = c.memory.get("push_leg_unseen") and sub.target in c.fresh and local <= 1
     if c.memory.get("push_leg") != leg or unseen:
-        _push_leg(sub, c, leg, route)
+        _push_leg(sub, c, leg, route, dest)
     phases = _push_phases(sub, c, local, on_table, dest)
     # the other legs hold their places in the list: the ones done, and the ones to come (their
     # sub-goals are made when each starts, from where the object is then)
