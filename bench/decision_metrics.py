@@ -79,6 +79,19 @@ def _mean(values: list[float]) -> float | None:
     return float(np.mean(v)) if v else None
 
 
+def mean_ci95(values: list[float], resamples: int = 4000) -> list[float] | None:
+    """Percentile-bootstrap 95 % interval of the mean over states (seeded: the same figures on
+    every run). A handful of states per task leaves ρ and regret uncertain by tenths and
+    centimetres; the interval says by how much, so a target is only called met or missed where
+    the interval does not straddle it."""
+    v = np.array([x for x in values if x is not None and math.isfinite(x)], float)
+    if len(v) < 2:
+        return None
+    rng = np.random.default_rng(0)
+    means = v[rng.integers(0, len(v), size=(resamples, len(v)))].mean(axis=1)
+    return [float(np.quantile(means, 0.025)), float(np.quantile(means, 0.975))]
+
+
 def summarise(states: list[dict[str, Any]]) -> dict[str, Any]:
     """Means over the states of one task (ρ over the states where it is defined)."""
     out: dict[str, Any] = {
@@ -95,12 +108,24 @@ def summarise(states: list[dict[str, Any]]) -> dict[str, Any]:
             rows = [s[src][term] for s in states if term in s.get(src, {})]
             if not rows:
                 continue
+            rhos = [r["spearman"] for r in rows]
             out[f"{src}.{term}"] = {
-                "spearman": _mean([r["spearman"] for r in rows]),
-                "spearman_n": sum(math.isfinite(r["spearman"]) for r in rows),
+                "spearman": _mean(rhos),
+                "spearman_ci95": mean_ci95(rhos),
+                "spearman_n": sum(r is not None and math.isfinite(r) for r in rhos),
                 "regret_m": _mean([r["regret_m"] for r in rows]),
                 "picked_mean_fraction": _mean([float(r["picked_mean"]) for r in rows]),
                 "span_median": float(np.median([r["span"] for r in rows])),
+            }
+        # the look-ahead's gain over executing μ_t, paired per state: μ_t's regret − the pick's
+        gain = [s["regret_mean_candidate_m"] - s[src]["total"]["regret_m"]
+                for s in states if "total" in s.get(src, {})]  # fmt: skip
+        if gain:
+            out[f"{src}.gain_over_mean"] = {
+                "mean_m": _mean(gain),
+                "ci95_m": mean_ci95(gain),
+                "wins": sum(g > 1e-4 for g in gain),
+                "losses": sum(g < -1e-4 for g in gain),
             }
     return out
 
@@ -109,12 +134,21 @@ def _fmt(x: float | None, scale: float = 1.0, nd: int = 2) -> str:
     return "   -" if x is None else f"{x * scale:6.{nd}f}"
 
 
+def _interval(ci: list[float] | None, scale: float = 1.0, nd: int = 2) -> str:
+    return "-" if ci is None else f"[{ci[0] * scale:.{nd}f}, {ci[1] * scale:.{nd}f}]"
+
+
+def _wl(g: dict[str, Any]) -> str:
+    return f"{g['wins']}/{g['losses']}" if g else "-"
+
+
 def table(summary: dict[str, dict[str, Any]]) -> str:
     """One row per task and frame source: ρ and regret (mm) of each term, the mean's regret."""
+    w = max([15, *(len(k) + 1 for k in summary)])  # the longest task name still leaves a gap
     head = (
-        f"{'task':<15}{'frames':<7}{'n':>3} |{'ρ total':>8}{'ρ pixel':>8}{'ρ vlm':>8} |"
+        f"{'task':<{w}}{'frames':<7}{'n':>3} |{'ρ total':>8}{'ρ pixel':>8}{'ρ vlm':>8} |"
         f"{'regret mm: chosen':>18}{'pixel':>7}{'vlm':>7}{'mean':>7} |{'picked μ':>9}"
-        f"{'spread mm':>10}"
+        f"{'spread mm':>10} |{'ρ total 95 %':>15} |{'gain over μ mm [95 %]':>24}{'W/L':>7}"
     )
     lines = [head, "-" * len(head)]
     for task, s in summary.items():
@@ -123,8 +157,11 @@ def table(summary: dict[str, dict[str, Any]]) -> str:
             rho = "  ".join(_fmt(x.get("spearman")) for x in (t, p, v))
             mm = [_fmt(x.get("regret_m"), 1000, 1) for x in (t, p, v)]
             mm.append(_fmt(s["regret_mean_candidate_m"], 1000, 1))
+            g = s.get(f"{src}.gain_over_mean") or {}
             lines.append(
-                f"{task:<15}{src:<7}{s['states']:>3} |  {rho} |            {' '.join(mm)} |"
-                f"   {_fmt(t.get('picked_mean_fraction'))} {_fmt(s['progress_std_m'], 1000, 1)}"
+                f"{task:<{w}}{src:<7}{s['states']:>3} |  {rho} |            {' '.join(mm)} |"
+                f"   {_fmt(t.get('picked_mean_fraction'))} {_fmt(s['progress_std_m'], 1000, 1)} |"
+                f"{_interval(t.get('spearman_ci95')):>15} |{_fmt(g.get('mean_m'), 1000, 1):>8}"
+                f"{_interval(g.get('ci95_m'), 1000, 1):>16}{_wl(g):>7}"
             )
     return "\n".join(lines)

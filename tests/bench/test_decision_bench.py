@@ -10,7 +10,16 @@ import numpy as np
 import pytest
 
 from bench.decision_bench import main
-from bench.decision_metrics import rank_agreement, ranks, regret, spearman, state_metrics, summarise
+from bench.decision_metrics import (
+    mean_ci95,
+    rank_agreement,
+    ranks,
+    regret,
+    spearman,
+    state_metrics,
+    summarise,
+    table,
+)
 from services.common.seeds import split_of
 
 
@@ -45,6 +54,37 @@ def test_regrets_of_the_pick_the_mean_and_each_term() -> None:
     assert s["vlm_model_vs_oracle_spearman"] is None
 
 
+def test_the_interval_covers_the_mean_and_narrows_with_more_states() -> None:
+    rng = np.random.default_rng(3)
+    few, many = rng.normal(0.3, 0.2, 6).tolist(), rng.normal(0.3, 0.2, 60).tolist()
+    lo, hi = mean_ci95(few)
+    assert lo < np.mean(few) < hi
+    lo2, hi2 = mean_ci95(many)
+    assert lo2 < np.mean(many) < hi2 and hi2 - lo2 < hi - lo
+    assert mean_ci95(few) == [lo, hi]  # seeded: a re-run prints the same figures
+    assert mean_ci95([0.4]) is None and mean_ci95([math.nan, 0.2]) is None
+
+
+def test_gain_over_the_mean_is_paired_per_state() -> None:
+    def state(progress: list[float], chosen: int) -> dict:
+        costs = {"model": {"total": -np.array(progress)}}  # the cost ranks perfectly
+        row = state_metrics(np.array(progress), costs, {"model": chosen})
+        return row | {"no_cost": False, "gripper_choice": False, "vlm_model_vs_oracle": None}
+
+    # picked the best (gain 0.03), picked μ_t itself (tie), picked worse than μ_t (−0.01)
+    states = [
+        state([0.01, 0.04, 0.02], 1),
+        state([0.05, 0.01, 0.0], 0),
+        state([0.02, 0.03, 0.01], 2),
+    ]
+    g = summarise(states)["model.gain_over_mean"]
+    assert g["mean_m"] == pytest.approx((0.03 + 0.0 - 0.01) / 3)
+    assert (g["wins"], g["losses"]) == (1, 1)
+    assert g["ci95_m"][0] <= g["mean_m"] <= g["ci95_m"][1]
+    assert "oracle.gain_over_mean" not in summarise(states)
+    assert "1/1" in table({"t": summarise(states)})
+
+
 def test_quick_run_produces_finite_figures_for_each_task(tmp_path: Path) -> None:
     out = tmp_path / "decision.json"
     tasks = ["push_button", "put_in_bowl", "wipe_spill"]  # one of each state source
@@ -68,3 +108,5 @@ def test_quick_run_produces_finite_figures_for_each_task(tmp_path: Path) -> None
             cell = summary[key]
             assert 0.0 <= cell["regret_m"] < 0.2
             assert -1.0 <= cell["spearman"] <= 1.0
+        gain = summary["model.gain_over_mean"]
+        assert gain["wins"] + gain["losses"] <= 1 and math.isfinite(gain["mean_m"])
