@@ -225,6 +225,7 @@ class Bench:
         summary = {t: summarise([r for r in rows if r["task"] == t]) for t in a.tasks}
         by_source = {s: summarise([r for r in rows if r["source"] == s]) for s in SOURCES}
         by_source = {k: v for k, v in by_source.items() if v["states"]}
+        by_source["all"] = summarise(rows)  # every state pooled: the look-ahead's overall gain
         return {"config": self.config(), "summary": summary, "by_source": by_source,
                 "states": rows}  # fmt: skip
 
@@ -298,7 +299,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "progress minus the pick's (mm); mean = candidate 0 (μ_t)"
     )
     print(table(result["summary"]))
-    print("\nby state source, all tasks:")
+    print("\nby state source, all tasks (all: every state pooled):")
     print(table(result["by_source"]))
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -93,6 +93,7 @@ def test_quick_run_produces_finite_figures_for_each_task(tmp_path: Path) -> None
     assert result["config"]["N"] == 8 and result["config"]["T"] == 3
     states = result["states"]
     assert sorted(s["source"] for s in states) == ["expert", "noisy", "planner"]
+    assert result["by_source"]["all"]["states"] == len(states)
     for s in states:
         assert split_of(s["seed"]) == "dev"
         p = np.array(s["progress_m"])
