@@ -74,8 +74,14 @@ def state_metrics(
     return out
 
 
+def _finite(values: list[float | None]) -> list[float]:
+    """The values a mean is taken over: ρ is NaN where a ranking is undefined (None once the
+    JSON is read back)."""
+    return [x for x in values if x is not None and math.isfinite(x)]
+
+
 def _mean(values: list[float]) -> float | None:
-    v = [x for x in values if x is not None and math.isfinite(x)]
+    v = _finite(values)
     return float(np.mean(v)) if v else None
 
 
@@ -84,7 +90,7 @@ def mean_ci95(values: list[float], resamples: int = 4000) -> list[float] | None:
     every run). A handful of states per task leaves ρ and regret uncertain by tenths and
     centimetres; the interval says by how much, so a target is only called met or missed where
     the interval does not straddle it."""
-    v = np.array([x for x in values if x is not None and math.isfinite(x)], float)
+    v = np.array(_finite(values), float)
     if len(v) < 2:
         return None
     rng = np.random.default_rng(0)
@@ -112,7 +118,7 @@ def summarise(states: list[dict[str, Any]]) -> dict[str, Any]:
             out[f"{src}.{term}"] = {
                 "spearman": _mean(rhos),
                 "spearman_ci95": mean_ci95(rhos),
-                "spearman_n": sum(r is not None and math.isfinite(r) for r in rhos),
+                "spearman_n": len(_finite(rhos)),
                 "regret_m": _mean([r["regret_m"] for r in rows]),
                 "picked_mean_fraction": _mean([float(r["picked_mean"]) for r in rows]),
                 "span_median": float(np.median([r["span"] for r in rows])),
