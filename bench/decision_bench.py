@@ -30,7 +30,7 @@ import httpx
 import numpy as np
 import torch
 
-from bench.decision_metrics import spearman, state_metrics, summarise, table
+from bench.decision_metrics import selection_table, spearman, state_metrics, summarise, table
 from services.common import codecs
 from services.common.gateway_api import GatewayClient
 from services.common.schemas import TaskSpec
@@ -39,7 +39,9 @@ from services.planner.base import Clients, EpisodeContext, History, make_planner
 from services.planner.deps import DependencyError
 from services.planner.episode_inputs import step_seed
 from services.planner.pixel_cost import pixel_cost
+from services.planner.selection import parse_spec, select
 from services.planner.settings import PlannerSettings
+from services.planner.tracker import centres
 from services.planner.vlmpc import resize_rgb
 from services.predictor.engine import Engine
 from services.predictor.settings import PredictorSettings
@@ -52,6 +54,10 @@ SOURCES = ("expert", "noisy", "planner")  # where the benchmark's states come fr
 NOISE_M = 0.01  # noisy expert: per-axis translation noise, metres per step
 NOISE_GRIP_FLIP_P = 0.1  # ... and the chance of the opposite gripper command
 SEED_OFFSET = 500  # dev seeds from here on: away from the first few used while tuning rules
+SELECTIONS = (  # the rules of services/planner/selection.py a run scores by default
+    "argmin,margin:0.1,margin:0.2,margin:0.4,elite:4,elite:8,elite:16,"
+    "softmin:0.05,softmin:0.1,softmin:0.2"
+)
 
 
 @dataclass
@@ -92,6 +98,20 @@ class Bench:
         self.settings = PlannerSettings(num_samples=args.n, horizon=args.t, **params)
         self.model = make_planner("vlmpc", self.settings)
         self.oracle = make_planner("vlmpc-oracle", self.settings)
+        self.tracked: dict[str, Any] = {}  # frame source → the last step's tracked boxes
+        if args.dump:
+            for src, planner in (("model", self.model), ("oracle", self.oracle)):
+                planner._vlm_cost = self._spy(src, planner._vlm_cost)  # type: ignore[attr-defined]
+
+    def _spy(self, src: str, fn: Any) -> Any:
+        def wrapped(loc: Any, *args: Any) -> Any:
+            cost, tracked = fn(loc, *args)
+            labels = ["gripper", loc.sub_goal_name, *(b.label for b in loc.interference)]
+            c = np.round(centres(tracked).numpy(), 2).tolist()
+            self.tracked[src] = {"labels": labels, "centres": c}
+            return cost, tracked
+
+        return wrapped
 
     def task_view(self, env: SimEnv) -> TaskSpec:
         """What the planner is given: as in an episode (evaluation protocol v2) for ``language``
@@ -168,6 +188,7 @@ class Bench:
         view = self.task_view(st.env)
         goal = torch.from_numpy(resize_rgb(st.env.goal_image(), self.settings.image_size))
         self.rec.env, traces, frames, seqs = st.env, {}, {}, {}
+        self.tracked.clear()
         for src, planner in (("model", self.model), ("oracle", self.oracle)):
             self.rec.calls.clear()
             traces[src] = (await planner.step(self.context(st, view))).trace
@@ -187,6 +208,19 @@ class Bench:
             }
         chosen = {src: int(tr["chosen_index"]) for src, tr in traces.items()}
         row = state_metrics(progress, costs, chosen)
+        row["selections"] = self.selections(st.env, seq, progress, costs)
+        if self.args.dump:  # what an offline look at other costs and rules needs
+            obs = st.env.observe()
+            row["candidates"] = {
+                "sequences": np.round(seq, 5).tolist(),
+                "costs": {src: {k: None if v is None else np.round(v, 5).tolist()
+                                for k, v in terms.items()} for src, terms in costs.items()},
+                "tracked": dict(self.tracked),
+                "localize": traces["model"]["vlm"].get("localize", {}).get("result"),
+                "direction": traces["model"]["vlm"].get("direction", {}).get("result"),
+                "gripper_closed": bool(obs.gripper_closed),
+                "gripper_width_m": float(obs.gripper_width_m),
+            }  # fmt: skip
         vm, vo = costs["model"]["vlm"], costs["oracle"]["vlm"]
         loc = traces["model"]["vlm"].get("localize", {}).get("result", {})
         return {
@@ -199,12 +233,50 @@ class Bench:
             "chosen": chosen, "progress_m": np.round(progress, 5).tolist(),
         }  # fmt: skip
 
+    def selections(
+        self, env: SimEnv, seq: np.ndarray, progress: np.ndarray, costs: dict[str, Any]
+    ) -> dict[str, dict[str, float]]:
+        """Per frame source and selection rule (``--selections``): the regret of what the rule
+        executes against the best candidate (a blend of candidates is run from the snapshot,
+        so it may beat every candidate: negative regret)."""
+        out: dict[str, dict[str, float]] = {}
+        for src, terms in costs.items():
+            if terms["total"] is None:
+                continue
+            total = torch.from_numpy(np.asarray(terms["total"], np.float32))
+            picks = {
+                spec: select(spec, torch.from_numpy(seq), total) for spec in self.args.selections
+            }
+            blends = {k: p.sequence.numpy() for k, p in picks.items() if p.index is None}
+            run = dict(zip(blends, self.true_progress(env, np.stack(list(blends.values())))
+                           if blends else [], strict=True))  # fmt: skip
+            out[src] = {k: round(float(progress.max() - (progress[p.index] if p.index is not None
+                                                          else run[k])), 6)
+                        for k, p in picks.items()}  # fmt: skip
+        return out
+
+    def done_states(self) -> dict[tuple[str, int], dict[str, Any]]:
+        """States an interrupted run with this config already scored (``--resume``)."""
+        path = partial_path(self.args.out)
+        if path is None or not self.args.resume or not path.exists():
+            return {}
+        rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+        return {(r["task"], r["seed"]): r["row"] for r in rows if r["config"] == self.config()}
+
     async def run(self) -> dict[str, Any]:
-        a, rows = self.args, []
+        a, rows, done = self.args, [], self.done_states()
+        partial = partial_path(a.out)
+        if partial is not None:
+            partial.parent.mkdir(parents=True, exist_ok=True)
+            if not done:
+                partial.write_text("")
         for task in a.tasks:
             seeds = split_seeds("dev", a.states_per_task, a.seed_offset)
             for j, seed in enumerate(seeds):
                 assert split_of(seed) == "dev"
+                if (task, seed) in done:
+                    rows.append(done[(task, seed)])
+                    continue
                 rng = np.random.default_rng(seed)
                 source = SOURCES[(j + a.tasks.index(task)) % len(SOURCES)]
                 t0 = time.perf_counter()
@@ -215,6 +287,10 @@ class Bench:
                     st.env.close()
                 row["wall_s"] = round(time.perf_counter() - t0, 1)
                 rows.append(row)
+                if partial is not None:  # one line per scored state: an interrupted run resumes
+                    line = {"config": self.config(), "task": task, "seed": seed, "row": row}
+                    with partial.open("a") as f:
+                        f.write(json.dumps(finite(line), allow_nan=False) + "\n")
                 if not a.quiet:
                     m = row["model"].get("total", {})
                     print(f"{task} seed {seed} {source} step {st.step}: ρ(model total) "
@@ -234,7 +310,8 @@ class Bench:
         return {"N": a.n, "T": a.t, "input": a.input, "states_per_task": a.states_per_task,
                 "seed_offset": a.seed_offset, "planner_steps": a.planner_steps,
                 "weights": self.rec.engine.weights.name, "sha256": self.rec.engine.sha256[:12],
-                "progress_m": "services.sim.progress.distance_to_go_m, before - after"}  # fmt: skip
+                "progress_m": "services.sim.progress.distance_to_go_m, before - after",
+                "params": a.param, "selections": a.selections, "dump": a.dump}  # fmt: skip
 
 
 async def bench(args: argparse.Namespace) -> dict[str, Any]:
@@ -247,6 +324,10 @@ async def bench(args: argparse.Namespace) -> dict[str, Any]:
             GatewayClient("http://gateway", transport=httpx.ASGITransport(gw_app))
         )
         return await Bench(args, Clients(sim=rec, gateway=gw, predictor=rec), rec).run()
+
+
+def partial_path(out: Path | None) -> Path | None:
+    return None if out is None else out.with_name(out.name + ".partial.jsonl")
 
 
 def finite(x: Any) -> Any:
@@ -275,9 +356,31 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--param", action="append", default=[], metavar="K=V",
         help="a planner setting for both planners (e.g. vlm_cost_target=aim); repeatable",
     )  # fmt: skip
+    ap.add_argument(
+        "--selections", default=SELECTIONS,
+        help="comma-separated selection rules (services/planner/selection.py) to score",
+    )  # fmt: skip
+    ap.add_argument(
+        "--dump",
+        action="store_true",
+        help="--out keeps every candidate's "
+        "sequence, costs and tracked centres (for offline analysis)",
+    )
+    ap.add_argument(
+        "--resume",
+        action="store_true",
+        help="keep the states an interrupted "
+        "run with the same settings wrote to <out>.partial.jsonl",
+    )
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
     args.tasks = args.tasks.split(",")
+    args.selections = args.selections.split(",") if args.selections else []
+    for spec in args.selections:
+        try:
+            parse_spec(spec)
+        except ValueError as e:
+            ap.error(str(e))
     if unknown := sorted(set(args.tasks) - set(TASKS)):
         ap.error(f"unknown tasks: {', '.join(unknown)}")
     if args.quick:
@@ -301,9 +404,15 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     print(table(result["summary"]))
     print("\nby state source, all tasks (all: every state pooled):")
     print(table(result["by_source"]))
+    if args.selections:
+        print("\nselection rules (what is executed; regret against the best candidate):")
+        print(selection_table({**result["summary"], "all": result["by_source"]["all"]}))
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(finite(result), indent=1, allow_nan=False))
+        partial = partial_path(args.out)
+        if partial is not None:
+            partial.unlink(missing_ok=True)
         print(f"written {args.out}")
     return result
 

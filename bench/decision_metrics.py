@@ -133,7 +133,45 @@ def summarise(states: list[dict[str, Any]]) -> dict[str, Any]:
                 "wins": sum(g > 1e-4 for g in gain),
                 "losses": sum(g < -1e-4 for g in gain),
             }
+    out["selections"] = summarise_selections(states)
     return out
+
+
+def summarise_selections(states: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Per frame source and selection rule: mean regret of what the rule executes and its gain
+    over μ_t (paired per state, bootstrap interval), with the states it won / lost against μ_t."""
+    out: dict[str, dict[str, Any]] = {}
+    for src in SOURCES:
+        rows = [s for s in states if src in s.get("selections", {})]
+        specs = list(rows[0]["selections"][src]) if rows else []
+        for spec in specs:
+            regrets = [s["selections"][src][spec] for s in rows]
+            gain = [s["regret_mean_candidate_m"] - r for s, r in zip(rows, regrets, strict=True)]
+            out.setdefault(src, {})[spec] = {
+                "regret_m": _mean(regrets),
+                "gain_m": _mean(gain),
+                "gain_ci95_m": mean_ci95(gain),
+                "wins": sum(g > 1e-4 for g in gain),
+                "losses": sum(g < -1e-4 for g in gain),
+            }
+    return out
+
+
+def selection_table(summary: dict[str, dict[str, Any]]) -> str:
+    """One row per task, frame source and selection rule: regret and gain over μ_t (mm)."""
+    w = max([15, *(len(k) + 1 for k in summary)])
+    head = (f"{'task':<{w}}{'frames':<7}{'selection':<14}{'regret mm':>10}"
+            f"{'gain over μ mm [95 %]':>26}{'W/L':>8}")  # fmt: skip
+    lines = [head, "-" * len(head)]
+    for task, s in summary.items():
+        for src, rules in s.get("selections", {}).items():
+            for spec, r in rules.items():
+                lines.append(
+                    f"{task:<{w}}{src:<7}{spec:<14}{_fmt(r['regret_m'], 1000, 1):>10}"
+                    f"{_fmt(r['gain_m'], 1000, 1):>8}{_interval(r['gain_ci95_m'], 1000, 1):>18}"
+                    f"{r['wins']:>5}/{r['losses']:<2}"
+                )
+    return "\n".join(lines)
 
 
 def _fmt(x: float | None, scale: float = 1.0, nd: int = 2) -> str:

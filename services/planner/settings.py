@@ -10,11 +10,12 @@ import socket
 from pathlib import Path
 from typing import Any, Literal, Self
 
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 from pydantic_settings import SettingsConfigDict
 
 from services.common.settings import ServiceSettings
 from services.common.sim_api import OWNER_CHARS
+from services.planner.selection import parse_spec
 
 
 class PlannerSettings(ServiceSettings):
@@ -109,10 +110,22 @@ class PlannerSettings(ServiceSettings):
     interference_radius_px: float = Field(
         default=12.0, gt=0, description="Eq. 12: distance to interference counted up to this"
     )
+    selection: str = Field(
+        default="argmin",
+        max_length=32,
+        description="what a step executes: argmin (the paper's n*), elite:k, softmin:λ or "
+        "margin:δ (services/planner/selection.py; measured in docs/planner.md)",
+    )
     traj_params: dict[str, Any] = Field(
         default_factory=dict,
         description="Traj-VLMPC overrides of TrajConfig fields; per request as params traj_<field>",
     )
+
+    @field_validator("selection")
+    @classmethod
+    def _known_selection(cls, v: str) -> str:
+        parse_spec(v)  # ValueError → a validation error (422 for request params)
+        return v
 
     @model_validator(mode="after")
     def _default_instance(self) -> Self:

@@ -33,6 +33,7 @@ from services.planner.base import EpisodeContext, StepDecision, register_planner
 from services.planner.decision import decision_record
 from services.planner.deps import DependencyError, call
 from services.planner.pixel_cost import pixel_cost
+from services.planner.selection import select
 from services.planner.settings import PlannerSettings
 from services.planner.switcher import switch_costs
 from services.planner.tracker import TrackerConfig, centres, track_boxes
@@ -317,8 +318,9 @@ class VLMPC:
             total = torch.zeros(seq.shape[0])
         else:
             total, w_d = switch_costs(c_pixel, c_vlm, w_d)  # Eq. 15
-        best = int(torch.argmin(total))  # n*
-        ctx.state["mu_sub"] = _r(cs.mu_sub_from_best(seq[best]), 6)  # warm start of t+1
+        pick = select(s.selection, seq, total)
+        best = pick.best  # n*
+        ctx.state["mu_sub"] = _r(cs.mu_sub_from_best(pick.sequence), 6)  # warm start of t+1
         timings["selection_ms"] = (time.perf_counter() - t0) * 1000.0
         timings["total_ms"] = (time.perf_counter() - t_start) * 1000.0
         trace: dict[str, Any] = {
@@ -327,7 +329,9 @@ class VLMPC:
             "mu_sub": _r(mu_sub) if mu_sub is not None else None,
             "mu": _r(mu),
             "chosen_index": best,
-            "sequence": _r(seq[best], 6),
+            "selection": s.selection,
+            "executed_index": pick.index,  # None: a blend of candidates (docs/planner.md)
+            "sequence": _r(pick.sequence, 6),
             "w_D": w_d,
             "no_cost": c_pixel is None and c_vlm is None,
             "sub_goal_remembered": remembered,
@@ -339,17 +343,18 @@ class VLMPC:
             "vlm": {k: v.model_dump(mode="json", exclude={"raw"}) for k, v in answers.items()},
             "timings_ms": {k: round(v, 2) for k, v in timings.items()},
             "decision": decision_record(
-                best,
+                best if pick.index is None else pick.index,
                 seq.shape[0],
                 0 if cfg.include_mean else None,
                 {"pixel": c_pixel, "vlm": c_vlm, "total": total if seq.shape[0] > 1 else None},
                 w_D=round(float(w_d), 3),
+                blended=pick.index is None,  # executed a blend of candidates, not "chosen"
                 subtask=loc.subtask_index if loc is not None else None,
             ),
         }
         if tracked is not None:
             trace["tracked_best"] = _r(centres(tracked[:, best]), 2)  # [K, T, 2] at image_size
-        return StepDecision(actions=[_r(seq[best, 0], 6)], trace=trace, overlays=overlays)
+        return StepDecision(actions=[_r(pick.sequence[0], 6)], trace=trace, overlays=overlays)
 
 
 for _name, _variant in VARIANTS.items():

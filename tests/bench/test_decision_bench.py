@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench.decision_bench import main
+from bench.decision_bench import SELECTIONS, main
 from bench.decision_metrics import (
     mean_ci95,
     rank_agreement,
@@ -102,6 +102,14 @@ def test_quick_run_produces_finite_figures_for_each_task(tmp_path: Path) -> None
         for src in ("model", "oracle"):
             chosen = s["chosen"][src]
             assert s[src]["total"]["regret_m"] == pytest.approx(p.max() - p[chosen], abs=1e-4)
+            rules = s["selections"][src]  # every default rule, scored by execution
+            assert set(rules) == set(SELECTIONS.split(","))
+            assert rules["argmin"] == pytest.approx(s[src]["total"]["regret_m"], abs=1e-5)
+            for spec in ("margin:0.1", "margin:0.4"):  # a candidate as is: n*'s or μ_t's regret
+                assert rules[spec] == pytest.approx(p.max() - p[chosen], abs=1e-5) or rules[
+                    spec
+                ] == pytest.approx(p.max() - p[0], abs=1e-5)
+            assert all(math.isfinite(r) and r > -0.2 for r in rules.values())
     for task in tasks:
         summary = result["summary"][task]
         assert summary["states"] == 1
@@ -109,5 +117,22 @@ def test_quick_run_produces_finite_figures_for_each_task(tmp_path: Path) -> None
             cell = summary[key]
             assert 0.0 <= cell["regret_m"] < 0.2
             assert -1.0 <= cell["spearman"] <= 1.0
+        sel = summary["selections"]["oracle"]["elite:4"]
+        assert math.isfinite(sel["regret_m"]) and sel["wins"] + sel["losses"] <= 1
         gain = summary["model.gain_over_mean"]
         assert gain["wins"] + gain["losses"] <= 1 and math.isfinite(gain["mean_m"])
+
+
+def test_a_resumed_run_keeps_the_states_already_scored(tmp_path: Path) -> None:
+    out = tmp_path / "decision.json"
+    args = ["--quick", "--quiet", "--tasks", "push_button", "--out", str(out)]
+    first = main(args)
+    assert not (tmp_path / "decision.json.partial.jsonl").exists()  # removed once complete
+    kept = {**first["states"][0], "wall_s": -1.0}  # marked: a rerun would measure its own
+    line = {"config": first["config"], "task": "push_button", "seed": kept["seed"], "row": kept}
+    (tmp_path / "decision.json.partial.jsonl").write_text(json.dumps(line) + "\n")
+    resumed = main([*args, "--resume"])
+    assert resumed["states"][0]["wall_s"] == -1.0
+    other = {**line, "config": {**first["config"], "N": 99}}  # another run's line is not reused
+    (tmp_path / "decision.json.partial.jsonl").write_text(json.dumps(other) + "\n")
+    assert main([*args, "--resume"])["states"][0]["wall_s"] >= 0

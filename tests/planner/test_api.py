@@ -9,11 +9,15 @@ import httpx
 import imageio.v3 as iio
 import numpy as np
 import pytest
+import torch
 
 from services.common.codecs import encode_png
 from services.common.gateway_api import GatewayClient
 from services.common.planner_api import EpisodeCreate, PlannerError, PlanRequest
 from services.common.sim_api import SimClient
+from services.planner import conditional_sampling as cs
+from services.planner.base import make_planner
+from services.planner.settings import PlannerSettings
 from tests.planner.conftest import LocalStack
 
 SMALL = {"num_samples": 8, "horizon": 2}
@@ -207,3 +211,34 @@ async def test_the_sims_task_figures_reach_the_episode_status(local_stack: Local
     assert set(status.metrics) == {"area_reward"}
     assert 0.0 <= status.metrics["area_reward"] <= 100.0
     await pc.delete(ep.id)
+
+
+async def test_an_elite_selection_executes_the_mean_of_the_cheapest_candidates(
+    local_stack: LocalStack,
+) -> None:
+    """``selection: elite:3`` executes the mean of the three lowest-cost candidates (the same
+    candidates and costs as the paper's argmin step) and warm-starts from it; a bad rule is 422."""
+    pc, sim = local_stack.planner, local_stack.sim
+    env = await sim.create("push_button", seed=4)
+    traces = {}
+    for spec in ("argmin", "elite:3"):
+        req = PlanRequest(
+            observation=env.observation, task=env.task, method="vlmpc-oracle", seed=2,
+            env_id=env.env_id, params={**SMALL, "selection": spec},
+        )  # fmt: skip
+        traces[spec] = (await pc.plan(req)).trace
+    a, e = traces["argmin"], traces["elite:3"]
+    assert a["costs"]["total"] == e["costs"]["total"] and a["chosen_index"] == e["chosen_index"]
+    assert a["executed_index"] == a["chosen_index"] and a["decision"]["blended"] is False
+    assert e["executed_index"] is None and e["decision"]["blended"] is True
+    settings = PlannerSettings(**SMALL)
+    cfg = make_planner("vlmpc", settings).candidate_config()  # type: ignore[attr-defined]
+    seq = cs.sample_sequences(torch.tensor(e["mu"]), cfg, torch.Generator().manual_seed(2))
+    assert np.allclose(seq[a["chosen_index"]].numpy(), a["sequence"], atol=1e-5)
+    cheapest = np.argsort(np.asarray(e["costs"]["total"]), kind="stable")[:3]
+    want = seq[torch.from_numpy(cheapest)].mean(dim=0).numpy()
+    assert np.allclose(e["sequence"], want, atol=1e-5) and len(set(cheapest)) == 3
+    with pytest.raises(PlannerError) as err:
+        bad = req.model_copy(update={"params": {**SMALL, "selection": "best"}})
+        await pc.plan(bad)
+    assert err.value.status == 422 and "unknown selection rule" in str(err.value.body)
