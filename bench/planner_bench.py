@@ -9,11 +9,12 @@ Two modes:
 * ``stack``: the four services as processes (``services.launcher.Stack``, ports 18040-18043
   and on, four per stack), a ``vlmpc`` episode of a few ``/step`` calls, and the per-step
   breakdown from the trace: gateway, predictor, tracking, costs, sim (observe + act), planner
-  overhead. One stack per ``--rollouts`` entry (the predictor's ``PREDICTOR_ROLLOUT``), their
-  episodes stepped in turn so that both see the same load: before/after in one run.
+  overhead. One stack per ``--rollouts`` entry (the predictor's ``PREDICTOR_ROLLOUT``, and
+  after ``@`` its ``PREDICTOR_SHARDS``), their episodes stepped in turn so that all see the same
+  load: before/after in one run.
 
     python -m bench.planner_bench                 # compute
-    python -m bench.planner_bench --mode stack --steps 5 --rollouts reference,fast
+    python -m bench.planner_bench --mode stack --steps 5 --rollouts fast,fast@2
     python -m bench.planner_bench --mode success --seeds 10 --tasks push_button,put_in_bowl \
         --methods vlmpc,vlmpc-rs,vlmpc-pd,vlmpc-vs,vlmpc-oracle
 
@@ -146,14 +147,37 @@ def _step_row(r: Any) -> dict[str, float]:
     }  # fmt: skip
 
 
+def _tree(pid: int) -> list[int]:
+    """``pid`` and its live descendants (the predictor's shard workers)."""
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        out.append(p)
+        for task in Path(f"/proc/{p}/task").glob("*"):  # a child belongs to the thread forking it
+            with contextlib.suppress(OSError):
+                todo += [int(c) for c in (task / "children").read_text().split()]
+    return out
+
+
 def _stack_cpu_s(pids: dict[str, int]) -> dict[str, float]:
-    """CPU seconds (user + system) each service process has used so far (Linux /proc)."""
+    """CPU seconds (user + system) each service, its worker processes included, has used so
+    far (Linux /proc)."""
     tick = os.sysconf("SC_CLK_TCK")
     out = {}
     for name, pid in pids.items():
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-        out[name] = (int(fields[11]) + int(fields[12])) / tick  # utime, stime
+        total = 0
+        for p in _tree(pid):
+            with contextlib.suppress(OSError):
+                fields = Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()
+                total += int(fields[11]) + int(fields[12])  # utime, stime
+        out[name] = total / tick
     return out
+
+
+def predictor_env(spec: str) -> dict[str, str]:
+    """A ``--rollouts`` entry, ``ROLLOUT`` or ``ROLLOUT@SHARDS``, as the predictor's env."""
+    rollout, _, shards = spec.partition("@")
+    return {"PREDICTOR_ROLLOUT": rollout, "PREDICTOR_SHARDS": shards or "1"}
 
 
 async def stack_mode(
@@ -178,8 +202,8 @@ async def stack_mode(
                 base = base_port + 4 * i
                 ports = {"planner": base, "vlm_gateway": base + 1, "predictor": base + 2,
                          "sim": base + 3}  # fmt: skip
-                env = {"PLANNER_RUNS_DIR": "runs/bench", "PREDICTOR_ROLLOUT": rollout}
-                log_dir = Path(f"runs/bench/logs_{rollout}")
+                env = {"PLANNER_RUNS_DIR": "runs/bench", **predictor_env(rollout)}
+                log_dir = Path(f"runs/bench/logs_{rollout.replace('@', '_')}")
                 stack = stacks.enter_context(Stack(ports=ports, env=env, log_dir=log_dir))
                 procs[rollout] = {name: p.pid for name, p in stack.procs.items()}
                 pc = await conns.enter_async_context(PlannerClient(stack.urls()["planner"]))
@@ -311,8 +335,9 @@ def main() -> None:
     ap.add_argument("--method", default="vlmpc", help="stack mode's planner")
     ap.add_argument(
         "--rollouts",
-        default="reference,fast",
-        help="stack mode: PREDICTOR_ROLLOUT of each stack (4 ports each from --stack-port)",
+        default="fast,fast@2",
+        help="stack mode: each stack's predictor, PREDICTOR_ROLLOUT[@PREDICTOR_SHARDS] "
+        "(no @: in-process); 4 ports each from --stack-port",
     )
     ap.add_argument("--stack-port", type=int, default=18040, help="stack mode: first port")
     args = ap.parse_args()

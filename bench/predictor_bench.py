@@ -31,6 +31,7 @@ import torch
 
 from services.common import codecs
 from services.predictor import checkpoint
+from services.predictor.engine import Engine
 from services.predictor.fast_rollout import FastRollout
 from services.predictor.model import CONFIGS, DMVFNAct, parameter_count
 
@@ -120,6 +121,40 @@ def _wire_ms(n: int, t: int, size: int, reps: int) -> dict[str, float]:
     }
 
 
+def _shard_rows(a: argparse.Namespace) -> None:
+    """The served engine in-process on ``--threads`` threads against ``--shards`` worker
+    processes sharing those threads out (services/predictor/shards.py), in turns."""
+    if a.shards < 2 or not a.weights.exists():
+        return
+    rng = np.random.default_rng(0)
+    frames = rng.integers(0, 256, (2, a.size, a.size, 3), dtype=np.uint8)
+    past = (rng.normal(0, 0.02, (2, 7))).astype(np.float32)
+    actions = (rng.normal(0, 0.02, (a.n, a.t, 7))).astype(np.float32)
+    engines = {
+        f"engine in-process, {a.threads} threads": Engine.load(a.weights, threads=a.threads),
+        f"engine, {a.shards} shards × {max(1, a.threads // a.shards)} thread": Engine.load(
+            a.weights, threads=a.threads, shards=a.shards
+        ),
+    }
+    times: dict[str, list[float]] = {k: [] for k in engines}
+    try:
+        for e in engines.values():
+            e.predict(frames, past, actions)  # warm-up
+        for _ in range(a.reps):
+            for name, e in engines.items():
+                t0 = time.perf_counter()
+                e.predict(frames, past, actions)
+                times[name].append(time.perf_counter() - t0)
+    finally:
+        for e in engines.values():
+            e.close()
+    med = {k: statistics.median(v) for k, v in times.items()}
+    for name, m in med.items():
+        print(f"{name:<64} median {m:.3f} s, best {min(times[name]):.3f} s")
+    one, sharded = med.values()
+    print(f"shards over in-process: {one / sharded:.2f}x; load average {os.getloadavg()[0]:.2f}")
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--weights", type=Path, default=checkpoint.DEFAULT_WEIGHTS)
@@ -129,7 +164,12 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--size", type=int, default=64)
     p.add_argument("--reps", type=int, default=5)
     p.add_argument("--chunk", type=int, default=64)
+    p.add_argument("--shards", type=int, default=2, help="the engine rows' worker processes")
+    p.add_argument("--only-shards", action="store_true", help="only the engine rows")
     a = p.parse_args(argv)
+    if a.only_shards:
+        _shard_rows(a)
+        return
     torch.set_num_threads(a.threads)
     if a.weights.exists():
         served, _ = checkpoint.load_model(a.weights)
@@ -183,6 +223,7 @@ def main(argv: list[str] | None = None) -> None:
         f"served (fast, routed): {served_fast['median_s']:.3f} s for {a.n}x{a.t} frames "
         f"({verdict} the 0.8 s / 400 frames/s target); load average {os.getloadavg()[0]:.2f}"
     )
+    _shard_rows(a)
 
 
 if __name__ == "__main__":

@@ -211,7 +211,7 @@ _EPISODES: list[str] = []
 def _planner_app(weights: Path, runs: Path) -> FastAPI:
     """The planner on in-process sim, gateway and predictor, their lifespans in its own."""
     sim, gw = create_sim_app(SimSettings(max_envs=16)), create_gateway_app(redis_url=None)
-    pred = create_predictor_app(PredictorSettings(weights=weights))
+    pred = create_predictor_app(PredictorSettings(weights=weights, shards=1))
     clients = Clients(
         sim=SimClient("http://sim", transport=httpx.ASGITransport(sim)),
         gateway=GatewayClient("http://gateway", transport=httpx.ASGITransport(gw)),
@@ -270,7 +270,7 @@ def _services(weights: Path) -> Iterator[Service]:
     )
     yield Service(
         "predictor",
-        create_predictor_app(PredictorSettings(weights=weights, max_frames=64)),
+        create_predictor_app(PredictorSettings(weights=weights, max_frames=64, shards=1)),
         lambda case, _: _repair_predictor(case) if case.path == "/predict" else None,
     )
 

@@ -59,6 +59,7 @@ class ModelInfo(Strict):
     mode: str = Field(description="routed (per-sample block skipping) or dense")
     rollout: str = Field(default="reference", description="fast or reference evaluation")
     threads: int
+    shards: int = Field(default=1, description="worker processes the candidates are split over")
     max_frames: int = Field(description="largest N×T accepted (413 beyond)")
     checkpoint: str
     checkpoint_sha256: str

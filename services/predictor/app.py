@@ -149,6 +149,7 @@ def create_app(settings: PredictorSettings | None = None) -> FastAPI:
                 mode=settings.mode,
                 chunk=settings.chunk,
                 rollout=settings.rollout,
+                shards=settings.shards,
             )
             engine.warm_up(settings.warmup_candidates)  # before /readyz turns ready
             return engine
@@ -160,7 +161,9 @@ def create_app(settings: PredictorSettings | None = None) -> FastAPI:
             app.state.engine_error = f"cannot load weights {settings.weights}: {e}"
             log.error(app.state.engine_error)
         yield
-        app.state.engine = None
+        engine, app.state.engine = app.state.engine, None
+        if engine is not None:
+            engine.close()
 
     async def model_loaded(app: FastAPI) -> str | None:
         return None if app.state.engine is not None else (app.state.engine_error or "loading")

@@ -21,6 +21,7 @@ from services.common.schemas import ACTION_DIM
 from services.predictor import checkpoint, kernels
 from services.predictor.fast_rollout import FastRollout
 from services.predictor.model import ROUTE_MODES, DMVFNAct, parameter_count
+from services.predictor.shards import ShardError, ShardPool
 
 Rollout = Callable[[torch.Tensor, torch.Tensor, torch.Tensor, str, int], torch.Tensor]
 # How a rollout is evaluated; both compute the same function of the same weights (to ~1e-6).
@@ -58,18 +59,27 @@ class Engine:
     mode: str = "routed"
     chunk: int = 64
     rollout: str = "fast"
+    shards: int = 1  # > 1: candidates split over this many worker processes (shards.py)
     sha256: str = ""
     metrics: dict[str, Any] = field(default_factory=dict)
     _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
     _rollout: Rollout = field(init=False, repr=False)
+    _pool: ShardPool | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
         if self.mode not in ROUTE_MODES:
             raise ValueError(f"mode must be one of {sorted(ROUTE_MODES)}, got {self.mode!r}")
         if self.rollout not in ROLLOUTS:
             raise ValueError(f"rollout must be one of {sorted(ROLLOUTS)}, got {self.rollout!r}")
+        if self.shards < 1:
+            raise ValueError(f"shards must be at least 1, got {self.shards}")
         torch.set_num_threads(self.threads)
         self._rollout = ROLLOUTS[self.rollout](self.model)
+        if self.shards > 1:  # the threads are shared out: one worker per shard
+            per_shard = {"threads": max(1, self.threads // self.shards), "mode": self.mode,
+                         "chunk": self.chunk, "rollout": self.rollout,
+                         "max_frames": self.max_frames}  # fmt: skip
+            self._pool = ShardPool(self.shards, self.weights, per_shard)
 
     @classmethod
     def load(cls, weights: Path, **kw: Any) -> Engine:
@@ -108,12 +118,28 @@ class Engine:
     def predict(self, frames: np.ndarray, past: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """uint8 [2, H, W, 3], float32 [2, 7], float32 [N, T, 7] → uint8 [N, T, H, W, 3]."""
         self.check(frames, past, actions)
+        if self._pool is not None:
+            with self._lock:
+                try:
+                    return self._pool.predict(
+                        np.ascontiguousarray(frames, np.uint8),
+                        np.ascontiguousarray(past, np.float32),
+                        np.ascontiguousarray(actions, np.float32),
+                    )
+                except ShardError as e:
+                    raise RequestError(503, str(e)) from e
         x = torch.from_numpy(np.ascontiguousarray(frames)).permute(0, 3, 1, 2).float() / 255.0
         pa = torch.from_numpy(np.ascontiguousarray(past, np.float32))
         acts = torch.from_numpy(np.ascontiguousarray(actions, np.float32))
         with self._lock:  # one rollout at a time: the threads are the model's, not the callers'
             video = self._rollout(x, pa, acts, self.mode, self.chunk)
         return to_uint8_nhwc(video).numpy()
+
+    def close(self) -> None:
+        """Stop the shard workers (a no-op without shards)."""
+        if self._pool is not None:
+            self._pool.close()
+            self._pool = None
 
     def warm_up(self, candidates: int) -> None:
         """One rollout step of ``candidates`` samples, so that the first request does not pay
@@ -145,6 +171,7 @@ class Engine:
             "mode": self.mode,
             "rollout": self.rollout,
             "threads": self.threads,
+            "shards": self.shards,
             "max_frames": self.max_frames,
             "checkpoint": self.weights.name,
             "checkpoint_sha256": self.sha256,

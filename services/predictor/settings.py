@@ -17,7 +17,16 @@ class PredictorSettings(ServiceSettings):
 
     port: int = 8002
     weights: Path = Field(default=DEFAULT_WEIGHTS, description="DMVFN-Act checkpoint (.pt)")
-    threads: int = Field(default=2, ge=1, le=64, description="torch intra-op threads")
+    threads: int = Field(
+        default=2, ge=1, le=64, description="torch intra-op threads (shared out over the shards)"
+    )
+    shards: int = Field(
+        default=2,
+        ge=1,
+        le=16,
+        description="worker processes the candidates are split over (1: roll out in-process); "
+        "faster than intra-op threads for this model (docs/predictor.md)",
+    )
     mode: Literal["routed", "dense"] = Field(
         default="routed", description="routed: each sample runs only the blocks its route picks"
     )

@@ -31,7 +31,7 @@ if kind == "sim":
 else:
     from services.predictor.app import create_app
     from services.predictor.settings import PredictorSettings
-    app, path = create_app(PredictorSettings(weights=weights)), "/predict"
+    app, path = create_app(PredictorSettings(weights=weights, shards=1)), "/predict"
 bomb = open(bomb_path, "rb").read()
 with TestClient(app) as c:
     if kind == "sim":

@@ -33,7 +33,7 @@ async def stack(local_stack: LocalStack, tmp_path: Path) -> AsyncIterator[LocalS
     """The local stack with a real predictor serving a small 32×32 DMVFN-Act."""
     weights = tmp_path / "small.pt"
     checkpoint.save(weights, randomised(), training={"steps": 0})
-    app = create_predictor_app(PredictorSettings(weights=weights))
+    app = create_predictor_app(PredictorSettings(weights=weights, shards=1))
     async with app.router.lifespan_context(app):
         transport = httpx.ASGITransport(app)
         async with PredictorClient("http://predictor", transport=transport) as predictor:

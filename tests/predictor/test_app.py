@@ -25,6 +25,7 @@ NPZ = {"content-type": codecs.NPZ_MEDIA_TYPE}
 
 
 def _settings(weights: Path, **kw: object) -> PredictorSettings:
+    kw.setdefault("shards", 1)  # in-process: tests/predictor/test_shards.py covers the workers
     return PredictorSettings(weights=weights, threads=1, max_frames=64, **kw)
 
 

@@ -170,3 +170,23 @@ def test_uint8_answer_rounds_like_torch() -> None:
     assert out.shape == (3, 2, 8, 8, 3) and torch.equal(out, expected)
     strided = video.transpose(3, 4).contiguous().transpose(3, 4)  # same values, not contiguous
     assert not strided.is_contiguous() and torch.equal(to_uint8_nhwc(strided), expected)
+
+
+def test_candidate_shards_serve_the_frames_of_one_process(sim_states) -> None:
+    """Shipped weights, sim frames, the planner's 64×5 candidates: two shard workers answer with
+    the frames the in-process engine gives (each candidate's rollout depends only on the history
+    and its own actions; a smaller batch may pick another convolution algorithm, so a value
+    within float rounding of a .5 boundary may land one uint8 step apart)."""
+    frames, past, actions = sim_states[1]
+    history = (frames.permute(0, 2, 3, 1) * 255).round().to(torch.uint8).numpy()
+    path = checkpoint.DEFAULT_WEIGHTS
+    one, two = Engine.load(path, threads=1), Engine.load(path, threads=2, shards=2)
+    try:
+        for n in (64, 5):  # 32 + 32, then an uneven split (3 + 2)
+            args = (history, past.numpy(), actions[:n].numpy())
+            a, b = two.predict(*args), one.predict(*args)
+            assert a.shape == b.shape == (n, 5, 64, 64, 3)
+            assert np.abs(a.astype(int) - b.astype(int)).max() <= 1 and np.mean(a != b) < 1e-4
+        assert two.info()["shards"] == 2 and one.info()["shards"] == 1
+    finally:
+        two.close()
