@@ -33,7 +33,7 @@ import torch
 from bench.decision_metrics import selection_table, spearman, state_metrics, summarise, table
 from services.common import codecs
 from services.common.gateway_api import GatewayClient
-from services.common.schemas import TaskSpec
+from services.common.schemas import Observation, TaskSpec
 from services.common.seeds import split_of, split_seeds
 from services.planner.base import Clients, EpisodeContext, History, make_planner
 from services.planner.deps import DependencyError
@@ -125,9 +125,9 @@ class Bench:
             return TaskSpec(goal_image=goal)
         return lang.model_copy(update={"goal_image": goal})
 
-    def context(self, st: State, task: TaskSpec) -> EpisodeContext:
+    def context(self, st: State, task: TaskSpec, obs: Observation | None = None) -> EpisodeContext:
         return EpisodeContext.from_observation(
-            st.env.observe(), task, self.clients, self.settings,
+            obs or st.env.observe(), task, self.clients, self.settings,
             seed=step_seed(st.env.seed, st.step), history=st.history, env_id="bench",
             state=copy.deepcopy(st.planner_state),
         )  # fmt: skip
@@ -189,9 +189,10 @@ class Bench:
         goal = torch.from_numpy(resize_rgb(st.env.goal_image(), self.settings.image_size))
         self.rec.env, traces, frames, seqs = st.env, {}, {}, {}
         self.tracked.clear()
+        obs = st.env.observe()  # both steps start from this state (a rollout restores it)
         for src, planner in (("model", self.model), ("oracle", self.oracle)):
             self.rec.calls.clear()
-            traces[src] = (await planner.step(self.context(st, view))).trace
+            traces[src] = (await planner.step(self.context(st, view, obs))).trace
             (kind, seqs[src], frames[src]), *_ = self.rec.calls
             assert kind == src
         # the same candidates for both frame sources: only the frames differ
@@ -210,7 +211,6 @@ class Bench:
         row = state_metrics(progress, costs, chosen)
         row["selections"] = self.selections(st.env, seq, progress, costs)
         if self.args.dump:  # what an offline look at other costs and rules needs
-            obs = st.env.observe()
             row["candidates"] = {
                 "sequences": np.round(seq, 5).tolist(),
                 "costs": {src: {k: None if v is None else np.round(v, 5).tolist()
@@ -240,19 +240,20 @@ class Bench:
         executes against the best candidate (a blend of candidates is run from the snapshot,
         so it may beat every candidate: negative regret)."""
         out: dict[str, dict[str, float]] = {}
+        candidates = torch.from_numpy(seq)
         for src, terms in costs.items():
             if terms["total"] is None:
                 continue
             total = torch.from_numpy(np.asarray(terms["total"], np.float32))
-            picks = {
-                spec: select(spec, torch.from_numpy(seq), total) for spec in self.args.selections
+            picks = {spec: select(spec, candidates, total) for spec in self.args.selections}
+            blends = [k for k, p in picks.items() if p.index is None]
+            achieved = {
+                k: float(progress[p.index]) for k, p in picks.items() if p.index is not None
             }
-            blends = {k: p.sequence.numpy() for k, p in picks.items() if p.index is None}
-            run = dict(zip(blends, self.true_progress(env, np.stack(list(blends.values())))
-                           if blends else [], strict=True))  # fmt: skip
-            out[src] = {k: round(float(progress.max() - (progress[p.index] if p.index is not None
-                                                          else run[k])), 6)
-                        for k, p in picks.items()}  # fmt: skip
+            if blends:  # executed from the snapshot: not one of the candidates already scored
+                run = self.true_progress(env, np.stack([picks[k].sequence.numpy() for k in blends]))
+                achieved.update(zip(blends, run.tolist(), strict=True))
+            out[src] = {k: round(float(progress.max()) - achieved[k], 6) for k in picks}
         return out
 
     def done_states(self) -> dict[tuple[str, int], dict[str, Any]]:

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import torch
 
 from services.planner.conditional_sampling import GRIPPER
+from services.planner.switcher import normalise_over_candidates
 
 
 @dataclass(frozen=True)
@@ -44,11 +45,6 @@ def register(name: str, default: float | None = None) -> Callable[[Rule], Rule]:
         return fn
 
     return deco
-
-
-def _normalised(cost: torch.Tensor) -> torch.Tensor:
-    lo, span = cost.min(), cost.max() - cost.min()
-    return (cost - lo) / span if torch.isfinite(span) and span > 0 else torch.zeros_like(cost)
 
 
 def _blend(seq: torch.Tensor, weights: torch.Tensor, best: int) -> Selection:
@@ -105,7 +101,7 @@ def parse_spec(spec: str) -> tuple[str, float | None]:
 def select(spec: str, seq: torch.Tensor, cost: torch.Tensor) -> Selection:
     """Apply the rule ``spec`` to candidates ``seq`` [N, T, 7] with total cost ``cost`` [N]."""
     name, param = parse_spec(spec)
-    c = _normalised(cost.to(torch.float32))
+    c = normalise_over_candidates(cost.to(torch.float32))
     best = int(torch.argmin(c))
     if float(c.max()) <= 0:  # no preference among the candidates
         return Selection(seq[0], 0, best)
