@@ -54,7 +54,7 @@ async def finite_samples(
     if not torch.isfinite(mu).all() or not torch.isfinite(seqs).all():
         raise ValueError(
             "these weights and noise scales make the sampled actions NaN or inf "
-            "(w_m, w_r, w_vlm, w_sub, sigma_m, sigma_r overflow float32)"
+            "(w_m, w_r, w_vlm, w_sub, sigma_m, rs_sigma_m, sigma_r overflow float32)"
         )
 
 

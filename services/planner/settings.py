@@ -72,6 +72,12 @@ class PlannerSettings(ServiceSettings):
         ge=0,
         description="Σ: translation noise std, metres (w_m / 4: the VLM's direction leads)",
     )
+    rs_sigma_m: float | None = Field(
+        default=None,
+        ge=0,
+        description="Σ translation std of vlmpc-rs (μ = 0: no direction to spread around); "
+        "None: w_m, the step a direction would take",
+    )
     sigma_r: float = Field(
         default=0.005,
         ge=0,

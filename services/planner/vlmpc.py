@@ -140,10 +140,14 @@ class VLMPC:
     def sampling_config(self) -> cs.SamplingConfig:
         s = self.settings
         rs = self.variant.mean == "zero"
+        # Σ = w_m / 4 spreads candidates around φs's direction; with μ = 0 there is none, and
+        # steps of a quarter of a direction's length cannot reach a sub-goal within the step
+        # limit whatever the cost picks (docs/planner.md, "vlmpc-rs")
+        sigma_m = (s.w_m if s.rs_sigma_m is None else s.rs_sigma_m) if rs else s.sigma_m
         return cs.SamplingConfig(
             num_samples=s.num_samples,
             horizon=s.horizon,
-            sigma=(s.sigma_m, s.sigma_m, s.sigma_m, s.sigma_r, s.sigma_r, s.sigma_r),
+            sigma=(sigma_m, sigma_m, sigma_m, s.sigma_r, s.sigma_r, s.sigma_r),
             max_step_m=s.max_step_m,
             max_rot_rad=s.max_rot_rad,
             noise=s.noise,

@@ -35,6 +35,17 @@ def test_every_ablation_is_a_registered_planner_with_its_variant() -> None:
     assert rs.gripper == "bernoulli" and not rs.include_mean
 
 
+def test_random_sampling_spreads_by_a_direction_step_not_by_the_conditional_noise() -> None:
+    s = PlannerSettings(w_m=0.03, sigma_m=0.004, sigma_r=0.006)
+    rs = make_planner("vlmpc-rs", s).sampling_config()  # type: ignore[attr-defined]
+    assert rs.sigma == (0.03, 0.03, 0.03, 0.006, 0.006, 0.006)
+    own = make_planner("vlmpc-rs", s.model_copy(update={"rs_sigma_m": 0.01})).sampling_config()  # type: ignore[attr-defined]
+    assert own.sigma[:3] == (0.01, 0.01, 0.01)
+    for name in ("vlmpc", "vlmpc-prior", "vlmpc-oracle"):
+        cfg = make_planner(name, s).sampling_config()  # type: ignore[attr-defined]
+        assert cfg.sigma == (0.004, 0.004, 0.004, 0.006, 0.006, 0.006)
+
+
 def test_holding_needs_a_closed_gripper_kept_open_by_an_object() -> None:
     assert holding(True, 0.02) and not holding(True, 0.0) and not holding(False, 0.04)
 
