@@ -140,10 +140,10 @@ class VLMPC:
     def sampling_config(self) -> cs.SamplingConfig:
         s = self.settings
         rs = self.variant.mean == "zero"
-        # Σ = w_m / 4 spreads candidates around φs's direction; with μ = 0 there is none, and
-        # steps of a quarter of a direction's length cannot reach a sub-goal within the step
-        # limit whatever the cost picks (docs/planner.md, "vlmpc-rs")
-        sigma_m = (s.w_m if s.rs_sigma_m is None else s.rs_sigma_m) if rs else s.sigma_m
+        sigma_m = s.sigma_m
+        if rs:  # no direction to spread around: step as far as one would (docs/planner.md,
+            # "vlmpc-rs's spread"; w_m / 4 reaches no sub-goal within the step limit)
+            sigma_m = s.w_m if s.rs_sigma_m is None else s.rs_sigma_m
         return cs.SamplingConfig(
             num_samples=s.num_samples,
             horizon=s.horizon,

@@ -39,7 +39,8 @@ def test_random_sampling_spreads_by_a_direction_step_not_by_the_conditional_nois
     s = PlannerSettings(w_m=0.03, sigma_m=0.004, sigma_r=0.006)
     rs = make_planner("vlmpc-rs", s).sampling_config()  # type: ignore[attr-defined]
     assert rs.sigma == (0.03, 0.03, 0.03, 0.006, 0.006, 0.006)
-    own = make_planner("vlmpc-rs", s.model_copy(update={"rs_sigma_m": 0.01})).sampling_config()  # type: ignore[attr-defined]
+    own_spread = s.model_copy(update={"rs_sigma_m": 0.01})
+    own = make_planner("vlmpc-rs", own_spread).sampling_config()  # type: ignore[attr-defined]
     assert own.sigma[:3] == (0.01, 0.01, 0.01)
     for name in ("vlmpc", "vlmpc-prior", "vlmpc-oracle"):
         cfg = make_planner(name, s).sampling_config()  # type: ignore[attr-defined]
