@@ -112,6 +112,10 @@ class EpisodeStatus(Strict):
         default_factory=dict, description="the sim's task figures at the last step (area_reward)"
     )
     last_timings: Timings | None = None
+    settings: dict[str, Any] = Field(
+        default_factory=dict,
+        description="the hyperparameters this episode plans with: defaults, PLANNER_* env, params",
+    )
     reason: str | None = Field(
         default=None, description="why a failed episode ended early (e.g. its sim env was lost)"
     )

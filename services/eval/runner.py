@@ -137,6 +137,7 @@ async def run_episode(
         "max_steps": status.max_steps,
         "wall_time_s": round(time.perf_counter() - t0, 3),
         "instruction": status.instruction,
+        "settings": status.settings,
         "baseline_chosen_share": baseline_share(decisions),
         **summarise_steps(steps),
         "decisions": decisions,

@@ -35,6 +35,17 @@ def episode_settings(base: PlannerSettings, params: dict[str, Any]) -> PlannerSe
     return PlannerSettings.model_validate({**base.model_dump(), **flat, "traj_params": traj_params})
 
 
+PLUMBING = {"torch_threads", "max_body_bytes", "http_retries"}
+
+
+def planning_settings(settings: PlannerSettings) -> dict[str, Any]:
+    """The hyperparameters an episode decides with (defaults, ``PLANNER_*`` env and params),
+    without the service's plumbing: what a result must carry to say what produced it."""
+    dumped = settings.model_dump(mode="json")
+    return {k: v for k, v in dumped.items()
+            if k not in PARAMS_FORBIDDEN | PLUMBING and not k.endswith("_timeout_s")}  # fmt: skip
+
+
 def step_seed(seed: int, step: int) -> int:
     """A distinct, reproducible sampling seed per (episode seed, step)."""
     return (seed * 1_000_003 + step * 7919) % (2**63 - 1)

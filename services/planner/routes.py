@@ -19,7 +19,7 @@ from services.common.planner_api import (
 )
 from services.common.problems import ProblemError
 from services.planner.base import Clients, EpisodeContext, History, make_planner
-from services.planner.episode_inputs import episode_settings
+from services.planner.episode_inputs import episode_settings, planning_settings
 from services.planner.episode_record import Episode
 from services.planner.episodes import EpisodeStore
 from services.planner.settings import PlannerSettings
@@ -86,6 +86,7 @@ def _status(ep: Episode) -> EpisodeStatus:
         interference_moved=ep.interference_moved,
         metrics=ep.metrics,
         last_timings=ep.last_timings,
+        settings=planning_settings(ep.settings),
         reason=ep.reason,
         outputs=str(ep.out_dir),
     )

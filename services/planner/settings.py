@@ -65,8 +65,13 @@ class PlannerSettings(ServiceSettings):
     horizon: int = Field(default=5, ge=1, le=50, description="T actions per sequence")
     w_m: float = Field(default=0.02, ge=0, description="Eq. 2: metres per step per VLM direction")
     w_r: float = Field(default=0.05, ge=0, description="Eq. 2: radians per step per direction")
-    w_vlm: float = Field(default=0.5, ge=0, description="Eq. 3: weight of μ_VLM")
-    w_sub: float = Field(default=0.5, ge=0, description="Eq. 3: weight of μ_sub (warm start)")
+    w_vlm: float = Field(default=1.0, ge=0, description="Eq. 3: weight of μ_VLM")
+    w_sub: float = Field(
+        default=0.0,
+        ge=0,
+        description="Eq. 3: weight of μ_sub (warm start); 0: the paper's 0.5 dragged the mean "
+        "back along last step's plan (docs/planner.md, Eq. 3 history term)",
+    )
     sigma_m: float = Field(
         default=0.005,
         ge=0,

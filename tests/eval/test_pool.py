@@ -28,7 +28,7 @@ FIELDS = {
     "task", "method", "task_input", "seed", "success", "task_success", "error",
     "interference_moved", "steps", "max_steps", "wall_time_s", "instruction",
     "baseline_chosen_share", "vlm_calls", "cache_hits", "prompts", "latency_ms", "decisions",
-    "metrics",
+    "metrics", "settings",
 }  # fmt: skip
 OPTIONAL = {"metrics"}  # only tasks with figures of their own (move_blocks_to_areas) have them
 KEYS = build_matrix(["push_button"], ["traj-straight", "vlmpc-prior"], ["language"], [1, 2])
@@ -87,6 +87,7 @@ async def test_the_matrix_runs_over_both_replicas_in_the_saved_format(
     saved = _saved(run)
     assert len(saved) == 4 and all(0 < e["steps"] <= 4 for e in saved.values())
     assert all(set(e) == FIELDS - OPTIONAL for e in saved.values())  # push_button: no figures
+    assert all(e["settings"]["w_sub"] == PlannerSettings().w_sub for e in saved.values())
     if PROTOCOL.is_dir():  # what the report reads: the protocol's episodes have these fields
         for path in sorted(PROTOCOL.glob("*.json"))[:20]:
             assert set(orjson.loads(path.read_bytes())) <= FIELDS

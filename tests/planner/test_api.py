@@ -213,6 +213,22 @@ async def test_the_sims_task_figures_reach_the_episode_status(local_stack: Local
     await pc.delete(ep.id)
 
 
+async def test_the_status_says_which_settings_the_episode_plans_with(
+    local_stack: LocalStack,
+) -> None:
+    # an episode's results must say what produced them: the defaults with its params applied,
+    # the sim's step limits, and none of the service's plumbing
+    pc = local_stack.planner
+    ep = await pc.create_episode(_episode(params={**SMALL, "w_sub": 0.25}))
+    got = (await pc.status(ep.id)).settings
+    assert got["num_samples"] == 8 and got["horizon"] == 2 and got["w_sub"] == 0.25
+    assert got["w_vlm"] == PlannerSettings().w_vlm and got["selection"] == "argmin"
+    assert 0 < got["max_step_m"] <= PlannerSettings().max_step_m
+    plumbing = {"port", "runs_dir", "instance", "torch_threads", "state_store", "http_retries"}
+    assert not plumbing & set(got) and not [k for k in got if k.endswith("_timeout_s")]
+    await pc.delete(ep.id)
+
+
 async def test_an_elite_selection_executes_the_mean_of_the_cheapest_candidates(
     local_stack: LocalStack,
 ) -> None:
