@@ -7,6 +7,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import orjson
+
 from services.common.seeds import split_of
 from services.eval.matrix import BASELINES, METHODS, RunDir
 from services.eval.matrix import KNOWN_TASKS as TASKS
@@ -177,6 +179,28 @@ def prompt_versions(results: Sequence[Mapping[str, Any]]) -> str:
     )
 
 
+def settings_record(results: Sequence[Mapping[str, Any]]) -> str:
+    """The planner settings the episodes recorded (since protocol-v3): those every recorded
+    episode shares, named once, and for those that differ, which cells ran with which value."""
+    recorded = [r for r in results if r.get("settings")]
+    missing = len(results) - len(recorded)
+    if not recorded:
+        return f"not recorded ({missing} episodes)"
+    keys = sorted({k for r in recorded for k in r["settings"]})
+    value = {k: {orjson.dumps(r["settings"].get(k)).decode() for r in recorded} for k in keys}
+    shared = [f"{k}={next(iter(value[k]))}" for k in keys if len(value[k]) == 1]
+    varying = [k for k in keys if len(value[k]) > 1]
+    groups: dict[str, set[str]] = defaultdict(set)
+    for r in recorded:
+        sig = ", ".join(f"{k}={orjson.dumps(r['settings'].get(k)).decode()}" for k in varying)
+        groups[sig].add(f"{r['task']} {r['method']} ({r['task_input']})")
+    parts = [f"{len(recorded)} episodes share {', '.join(shared)}"]
+    parts += [f"{sig}: {'; '.join(sorted(cells))}" for sig, cells in groups.items() if sig]
+    if missing:
+        parts.append(f"{missing} episode{'s' * (missing != 1)} did not record them")
+    return ". ".join(parts)
+
+
 def paper_table(results: Sequence[Mapping[str, Any]]) -> str:
     cells = aggregate(results, ("method", "task", "task_input"))
     out = [
@@ -246,7 +270,8 @@ def write_reports(run: RunDir, readme: Path | None = None) -> str:
         f"(same seeds; *resolved* only where the Wilson 95 % intervals do not overlap)\n\n"
         f"{comparison_table(results)}\n\n**The paper's claims, checked with resolved "
         f"differences only**\n\n{findings}\n\nPrompt versions answering (per episode in its "
-        f"JSON): {prompt_versions(results)}.\n\n**Next to the paper** (real robot, nearest "
+        f"JSON): {prompt_versions(results)}.\n\nPlanner settings (per episode in its JSON): "
+        f"{settings_record(results)}.\n\n**Next to the paper** (real robot, nearest "
         f"analogue task; the paper's times include real-robot motion and GPT-4V calls)\n\n"
         f"{paper_table(results)}\n\n"
         f"![success](success.png) ![time](time.png) ![latency](latency.png)\n"

@@ -154,6 +154,24 @@ def test_a_tasks_own_figures_are_averaged_per_cell(tmp_path: Path) -> None:
     assert "| push_button | language | vlmpc | area_reward" not in text
 
 
+def test_the_report_names_the_settings_cells_ran_with_and_where_they_differ(
+    tmp_path: Path,
+) -> None:
+    run = RunDir(tmp_path, "r")
+    for method, w_sub in (("vlmpc", 0.0), ("vlmpc-prior", 0.5)):
+        r = _result("push_button", method, 0, True, 1.0)
+        r["settings"] = {"num_samples": 64, "w_sub": w_sub, "selection": "argmin"}
+        run.save(EpisodeKey("push_button", method, "language", 0), r)
+    run.save(EpisodeKey("wipe_spill", "vlmpc", "language", 0),
+             _result("wipe_spill", "vlmpc", 0, False, 1.0))  # fmt: skip
+    write_reports(run)
+    text = (run.path / "RESULTS.md").read_text()
+    assert '2 episodes share num_samples=64, selection="argmin"' in text
+    assert "w_sub=0.0: push_button vlmpc (language)" in text
+    assert "w_sub=0.5: push_button vlmpc-prior (language)" in text
+    assert "1 episode did not record them" in text
+
+
 def test_step_summary_counts_calls_hits_and_the_rules_versions() -> None:
     meta = {"backend": "local", "cache": "hit", "prompt_id": "local-rules", "prompt_version": 7}
     steps = [
