@@ -22,7 +22,8 @@ from services.common.sim_api import SimClient
 from services.planner import vlmpc  # noqa: F401 - registers vlmpc and its ablations
 from services.planner.base import PLANNERS, Clients
 from services.planner.deps import DependencyError, call
-from services.planner.episodes import EpisodeConflict, EpisodeStore
+from services.planner.episodes import EpisodeStore
+from services.planner.leases import EpisodeConflict
 from services.planner.routes import router
 from services.planner.settings import PlannerSettings
 from services.planner.sim_pool import SimPool

@@ -75,7 +75,7 @@ def _status(ep: Episode) -> EpisodeStatus:
         method=ep.method,
         seed=ep.seed,
         instruction=ep.task.instruction or ep.record.instruction,
-        task_input=ep.task_input,  # type: ignore[arg-type]
+        task_input=ep.task_input,
         env_id=ep.env_id,
         status=ep.status,
         done=ep.done,

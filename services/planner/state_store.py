@@ -20,7 +20,7 @@ import time
 from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, Protocol, cast
 
 import redis.asyncio as aioredis
 from redis.exceptions import RedisError
@@ -197,14 +197,15 @@ class RedisStateStore:
     async def create(self, eid: str, fields: Fields) -> None:
         h = self._keys(eid)[0]
         async with self.r.pipeline(transaction=True) as p:
-            p.hset(h, mapping={**fields, "version": b"0", "done": b"0"})
+            mapping: dict[str, bytes] = {**fields, "version": b"0", "done": b"0"}
+            p.hset(h, mapping=mapping)  # type: ignore[arg-type]
             if self.ttl_ms:  # 0: kept until deleted or evicted as finished (max_episodes)
                 p.pexpire(h, self.ttl_ms)
             p.zadd(self._index, {eid: time.time()})
             await p.execute()
 
     async def load(self, eid: str) -> tuple[int, Fields] | None:
-        raw: dict[bytes, bytes] = await self.r.hgetall(self._keys(eid)[0])
+        raw = cast(dict[bytes, bytes], await self.r.hgetall(self._keys(eid)[0]))  # no decoding
         if not raw:
             return None
         fields = {k.decode(): v for k, v in raw.items()}
@@ -221,10 +222,10 @@ class RedisStateStore:
         return int(await self._commit(keys=self._keys(eid), args=args)) == 1
 
     async def trace(self, eid: str) -> list[bytes]:
-        return [bytes(x) for x in await self.r.lrange(self._keys(eid)[1], 0, -1)]
+        return [bytes(x) for x in cast(list[bytes], await self.r.lrange(self._keys(eid)[1], 0, -1))]
 
     async def frames(self, eid: str) -> list[bytes]:
-        return [bytes(x) for x in await self.r.lrange(self._keys(eid)[2], 0, -1)]
+        return [bytes(x) for x in cast(list[bytes], await self.r.lrange(self._keys(eid)[2], 0, -1))]
 
     async def delete(self, eid: str) -> bool:
         async with self.r.pipeline(transaction=True) as p:

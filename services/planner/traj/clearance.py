@@ -29,7 +29,8 @@ TRANSIT_PHASES = frozenset({"hover", "carry"})
 def box_distance(p: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """Distance (..., M) of points (..., D) from M axis-aligned boxes (M, D) (0 inside)."""
     gap = np.maximum(np.maximum(lo - p[..., None, :], p[..., None, :] - hi), 0.0)
-    return np.linalg.norm(gap, axis=-1)
+    dist: np.ndarray = np.linalg.norm(gap, axis=-1)
+    return dist
 
 
 @dataclass(frozen=True)

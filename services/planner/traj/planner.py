@@ -57,12 +57,12 @@ SETTLE_PLANS = 1  # holds after the last sub-task before the planner says it is 
 
 
 @cache
-def scene_classes(task: str) -> tuple[str, ...]:
+def scene_classes(task: str | None) -> tuple[str, ...]:
     tasks: dict[str, list[str]] = json.loads(VOCABULARY.read_text())["tasks"]
-    return tuple(tasks.get(task, ()))
+    return tuple(tasks.get(task, ())) if task else ()  # goal input names no task
 
 
-def needed_names(task: str, subtasks: list[SubTask]) -> list[str]:
+def needed_names(task: str | None, subtasks: list[SubTask]) -> list[str]:
     """Every object to localise: the gripper (its box masks the fingers out of the others), the
     task scene's classes and whatever the sub-tasks name."""
     names = [GRIPPER, *scene_classes(task)]

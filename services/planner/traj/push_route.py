@@ -31,7 +31,8 @@ def _leg_points(a: np.ndarray, b: np.ndarray, behind_m: float) -> np.ndarray:
     start = a - u * behind_m
     n = int(np.ceil((float(length.max()) + behind_m) / SAMPLE_M)) + 1
     t = np.linspace(0.0, 1.0, n)[None, :, None]
-    return start[:, None, :] + t * (b - start)[:, None, :]
+    pts: np.ndarray = start[:, None, :] + t * (b - start)[:, None, :]
+    return pts
 
 
 def shortfall(
@@ -41,7 +42,8 @@ def shortfall(
     one per obstacle, (M,)), summed."""
     if lo.shape[0] == 0:
         return np.zeros(pts.shape[0])
-    return np.maximum(need_m - box_distance(pts, lo, hi), 0.0).sum(axis=(1, 2))
+    short: np.ndarray = np.maximum(need_m - box_distance(pts, lo, hi), 0.0).sum(axis=(1, 2))
+    return short
 
 
 def push_route(

@@ -319,7 +319,7 @@ def _push_phases(sub: Any, c: SkillContext, local: int, on_table: bool, dest: st
     if local == PUSH_PHASE + 1:
         back = np.asarray(c.memory.setdefault("push_back", back.tolist()))
     # hidden behind the hand pushing it, it is where the fingers push it, on the line
-    reckoned = c.ee[:2] + u * contact
+    reckoned: np.ndarray = c.ee[:2] + u * contact
     kept = c.memory.get(f"locked:{sub.target}")
     full = np.subtract(kept[2], kept[1]) if kept else None
 
