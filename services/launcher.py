@@ -24,6 +24,7 @@ import time
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import IO
 
 import httpx
 import redis
@@ -120,7 +121,7 @@ class Stack:
         service = service_of(name)
         env = {**self._env, f"{PREFIX[service]}_PORT": str(self.ports[name]),
                f"{PREFIX[service]}_HOST": "127.0.0.1"}  # fmt: skip
-        out: int | object = subprocess.DEVNULL
+        out: int | IO[bytes] = subprocess.DEVNULL
         if self.log_dir is not None:
             self.log_dir.mkdir(parents=True, exist_ok=True)
             out = open(self.log_dir / f"{name}.log", "ab")  # noqa: SIM115 - owned by the child
@@ -128,7 +129,7 @@ class Stack:
             [sys.executable, "-m", f"services.{service}"],
             env=env,
             stdout=out,
-            stderr=subprocess.STDOUT,  # type: ignore[arg-type]
+            stderr=subprocess.STDOUT,
             stdin=subprocess.DEVNULL,
             start_new_session=True,
         )

@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import orjson
 
@@ -132,5 +133,5 @@ class RunDir:
         tmp.write_bytes(orjson.dumps(result) + b"\n")
         tmp.replace(self.result_path(key))  # atomic: a killed run never leaves half a result
 
-    def results(self) -> list[dict[str, object]]:
+    def results(self) -> list[dict[str, Any]]:
         return [orjson.loads(p.read_bytes()) for p in sorted(self.episodes.glob("*.json"))]

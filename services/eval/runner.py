@@ -100,7 +100,7 @@ async def run_episode(
             method=key.method,
             seed=key.seed,
             max_steps=max_steps,
-            task_input=key.task_input,  # type: ignore[arg-type]
+            task_input=key.task_input,
         )
     )
     steps: list[dict[str, Any]] = []
@@ -174,7 +174,9 @@ async def run_matrix(
         tqdm.write(f"resuming: {skipped} finished episodes kept, {len(pending)} to run")
 
     async with contextlib.AsyncExitStack() as stack:
-        planner = given or await stack.enter_async_context(PlannerPool(urls, timeout_s=600.0))
+        planner = given
+        if planner is None:
+            planner = await stack.enter_async_context(PlannerPool(urls, timeout_s=600.0))
 
         async def one(key: EpisodeKey) -> None:
             async with sem:
