@@ -11,7 +11,7 @@ UV     ?= $(BIN)/uv
 TORCH_INDEX_URL ?=
 PIP_TORCH := $(if $(TORCH_INDEX_URL),--extra-index-url $(TORCH_INDEX_URL))
 
-.PHONY: venv lock demo test lint stack eval compose-check clean
+.PHONY: venv lock demo test lint stack eval eval-v3 compose-check clean
 
 # the versions of the lock, hash-checked; then the project itself, without resolving anything
 $(STAMP): pyproject.toml $(LOCKS)/dev.txt
@@ -71,6 +71,12 @@ eval: $(STAMP)
 	done
 	$(EVAL) --tasks new --methods vlmpc,vlmpc-prior --inputs language --seeds test:10
 	$(BIN)/python -m services.eval report --name protocol-v2 --runs-dir results --readme README.md
+
+## VLMPC and its baseline again on the shipped defaults (Eq. 3 without the history term)
+eval-v3: $(STAMP)
+	$(BIN)/python -m services.eval run --name protocol-v3 --runs-dir results --launch \
+	  --base-port 17300 --tasks all --methods vlmpc,vlmpc-prior --inputs all --seeds test:20 --parallel 1
+	$(BIN)/python -m services.eval report --name protocol-v3 --runs-dir results
 
 compose-check:
 	docker-compose -f docker-compose.yml config -q
