@@ -76,7 +76,7 @@ eval: $(STAMP)
 eval-v3: $(STAMP)
 	$(BIN)/python -m services.eval run --name protocol-v3 --runs-dir results --launch \
 	  --base-port 17300 --tasks all --methods vlmpc,vlmpc-prior --inputs all --seeds test:20 --parallel 1
-	$(BIN)/python -m services.eval report --name protocol-v3 --runs-dir results
+	$(BIN)/python -m services.eval report --name protocol-v3 --runs-dir results --against protocol-v2
 
 compose-check:
 	docker-compose -f docker-compose.yml config -q

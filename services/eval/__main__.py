@@ -81,6 +81,9 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument("--name", required=True)
     rep.add_argument("--runs-dir", type=Path, default=Path("runs"))
     rep.add_argument("--readme", type=Path, default=None, help="update its results section")
+    rep.add_argument(
+        "--against", default=None, help="an earlier run under --runs-dir: each cell against its own"
+    )
     return ap
 
 
@@ -89,7 +92,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.cmd == "report":
         from services.eval.summary import write_reports
 
-        print(write_reports(RunDir(args.runs_dir, args.name), readme=args.readme))
+        earlier = None
+        if args.against is not None:
+            if not (args.runs_dir / args.against / "episodes").is_dir():
+                print(f"error: no run {args.against!r} under {args.runs_dir}", file=sys.stderr)
+                return 2
+            earlier = RunDir(args.runs_dir, args.against)
+        run = RunDir(args.runs_dir, args.name)
+        print(write_reports(run, readme=args.readme, against=earlier))
         return 0
 
     from services.eval.runner import run_matrix

@@ -110,6 +110,52 @@ def comparison_table(results: Sequence[Mapping[str, Any]]) -> str:
     return "\n".join(out) if len(out) > 2 else "(no pair of methods run on the same seeds yet)"
 
 
+def against_run(
+    results: Sequence[Mapping[str, Any]], earlier: Sequence[Mapping[str, Any]], name: str
+) -> str:
+    """Every cell of this run against the same task, input and method of an ``earlier`` run, on
+    the seeds both have, and each method's pooled cells per input: what a change of code or
+    defaults between two runs did (the settings records say what changed)."""
+
+    def index(rows: Sequence[Mapping[str, Any]]) -> dict[tuple[str, str, str], dict[int, Any]]:
+        out: dict[tuple[str, str, str], dict[int, Any]] = defaultdict(dict)
+        for r in rows:
+            out[(r["task"], r["task_input"], r["method"])][r["seed"]] = r
+        return out
+
+    mine, theirs = index(results), index(earlier)
+    order = {t: i for i, t in enumerate(TASKS)} | {m: i for i, m in enumerate(METHODS)}
+    out = [
+        f"| task | input | method | n | `{name}` % [CI] | this run % [CI] | Δ pts "
+        "| Δ mean steps | verdict |",
+        "|---|---|---|---:|---|---|---:|---:|---|",
+    ]
+    pooled: dict[tuple[str, str], tuple[Cell, Cell]] = {}
+    keys = sorted(set(mine) & set(theirs), key=lambda k: (k[1] != "language",
+                  order.get(k[2], 99), order.get(k[0], 99), k))  # fmt: skip
+    for task, task_input, method in keys:
+        common = sorted(set(mine[task, task_input, method]) & set(theirs[task, task_input, method]))
+        if not common:
+            continue
+        a, b = Cell(), Cell()
+        pa, pb = pooled.setdefault((task_input, method), (Cell(), Cell()))
+        for seed in common:
+            for cell, rows in ((a, theirs), (b, mine), (pa, theirs), (pb, mine)):
+                cell.add(rows[task, task_input, method][seed])
+        out.append(
+            f"| {task} | {task_input} | {method} | {a.n} | {a.rate_ci()} | {b.rate_ci()} "
+            f"| {100 * (b.rate - a.rate):+.0f} | {b.mean_steps - a.mean_steps:+.1f} "
+            f"| {_verdict(b, a)} |"
+        )
+    for (task_input, method), (a, b) in pooled.items():
+        out.append(
+            f"| all of the above | {task_input} | {method} | {a.n} | {a.rate_ci()} "
+            f"| {b.rate_ci()} | {100 * (b.rate - a.rate):+.0f} "
+            f"| {b.mean_steps - a.mean_steps:+.1f} | {_verdict(b, a)} |"
+        )
+    return "\n".join(out) if len(out) > 2 else f"(no cell shares seeds with `{name}`)"
+
+
 def ablation_findings(results: Sequence[Mapping[str, Any]]) -> list[str]:
     """The paper's ablation claims, checked with resolved differences only (Wilson intervals
     that do not overlap): each line says on how many tasks the claim is resolved either way."""
@@ -238,7 +284,17 @@ def task_figures(results: Sequence[Mapping[str, Any]]) -> str:
     return "\n".join(out)
 
 
-def write_reports(run: RunDir, readme: Path | None = None) -> str:
+def _against(results: Sequence[Mapping[str, Any]], against: RunDir | None) -> str:
+    if against is None:
+        return ""
+    name = against.path.name
+    return (
+        f"**Against the run `{name}`** (same task, input, method and seeds; the verdict is this "
+        f"run's against `{name}`'s)\n\n{against_run(results, against.results(), name)}\n\n"
+    )
+
+
+def write_reports(run: RunDir, readme: Path | None = None, against: RunDir | None = None) -> str:
     results = run.results()
     if not results:
         return f"no finished episodes under {run.episodes}"
@@ -268,12 +324,12 @@ def write_reports(run: RunDir, readme: Path | None = None) -> str:
     body = (
         f"{head}{tables}\n{figures}**Each planner against its own baseline and its ablations** "
         f"(same seeds; *resolved* only where the Wilson 95 % intervals do not overlap)\n\n"
-        f"{comparison_table(results)}\n\n**The paper's claims, checked with resolved "
-        f"differences only**\n\n{findings}\n\nPrompt versions answering (per episode in its "
-        f"JSON): {prompt_versions(results)}.\n\nPlanner settings (per episode in its JSON): "
-        f"{settings_record(results)}.\n\n**Next to the paper** (real robot, nearest "
-        f"analogue task; the paper's times include real-robot motion and GPT-4V calls)\n\n"
-        f"{paper_table(results)}\n\n"
+        f"{comparison_table(results)}\n\n{_against(results, against)}"
+        f"**The paper's claims, checked with resolved differences only**\n\n{findings}\n\n"
+        f"Prompt versions answering (per episode in its JSON): {prompt_versions(results)}.\n\n"
+        f"Planner settings (per episode in its JSON): {settings_record(results)}.\n\n"
+        f"**Next to the paper** (real robot, nearest analogue task; the paper's times include "
+        f"real-robot motion and GPT-4V calls)\n\n{paper_table(results)}\n\n"
         f"![success](success.png) ![time](time.png) ![latency](latency.png)\n"
     )
     detail = f"\n**Every cell**\n\n{detail_table(results, TASKS, METHODS)}\n"

@@ -172,6 +172,26 @@ def test_the_report_names_the_settings_cells_ran_with_and_where_they_differ(
     assert "1 episode did not record them" in text
 
 
+def test_a_run_is_compared_with_an_earlier_one_on_the_seeds_both_have(tmp_path: Path) -> None:
+    before, after = RunDir(tmp_path, "before"), RunDir(tmp_path, "after")
+    for seed in range(10):  # earlier: 0/10 on seeds 0-9; later: 10/10 on seeds 5-14
+        key = EpisodeKey("move_to_area", "vlmpc", "language", seed)
+        before.save(key, _result("move_to_area", "vlmpc", seed, False, 1.0))
+    for seed in range(5, 15):
+        key = EpisodeKey("move_to_area", "vlmpc", "language", seed)
+        after.save(key, _result("move_to_area", "vlmpc", seed, True, 1.0))
+    after.save(EpisodeKey("push_button", "vlmpc", "goal", 0),
+               _result("push_button", "vlmpc", 0, True, 1.0, "goal"))  # fmt: skip
+    write_reports(after, against=before)
+    text = (after.path / "RESULTS.md").read_text()
+    assert "**Against the run `before`**" in text
+    # only the five shared seeds count, and 0/5 against 5/5 is resolved
+    row = "| move_to_area | language | vlmpc | 5 | 0 [0–43] | 100 [57–100] | +100 | +0.0 |"
+    assert f"{row} resolved, higher |" in text
+    assert "| all of the above | language | vlmpc | 5 |" in text
+    assert "| push_button | goal |" not in text.split("**Against")[1].split("**The paper")[0]
+
+
 def test_step_summary_counts_calls_hits_and_the_rules_versions() -> None:
     meta = {"backend": "local", "cache": "hit", "prompt_id": "local-rules", "prompt_version": 7}
     steps = [
