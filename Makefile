@@ -48,7 +48,7 @@ test: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check services tests bench
 	$(BIN)/ruff format --check services tests bench
-	$(BIN)/mypy services/common services/planner services/eval services/launcher.py
+	$(BIN)/mypy services
 
 ## all four services as local processes until Ctrl-C
 stack: $(STAMP)

@@ -98,9 +98,11 @@ def main(argv: list[str] | None = None) -> int:
                 return 1
     (args.out / "summary.json").write_text(json.dumps(rows, indent=2))
     print(f"\n{'method':<14} {'status':<8} {'steps':>5} {'progress':>8} {'ms/step':>8}  gif")
-    for r in rows:
-        print(f"{r['method']:<14} {r['status']:<8} {r['steps']:>5} {r['subgoal_progress']:>8.2f} "
-              f"{r['median_step_ms']:>8.0f}  {r['gif']}")  # fmt: skip
+    for row in rows:
+        print(
+            f"{row['method']:<14} {row['status']:<8} {row['steps']:>5} "
+            f"{row['subgoal_progress']:>8.2f} {row['median_step_ms']:>8.0f}  {row['gif']}"
+        )
     print(f"summary: {args.out / 'summary.json'}; services stopped")
     return 0
 

@@ -42,7 +42,9 @@ EngineDep = Annotated[Engine, Depends(get_engine)]
 router = APIRouter(tags=["predictor"])
 
 
-async def _run(request: Request, engine: Engine, *arrays: np.ndarray) -> tuple[np.ndarray, float]:
+async def _run(
+    request: Request, engine: Engine, frames: np.ndarray, past: np.ndarray, actions: np.ndarray
+) -> tuple[np.ndarray, float]:
     state = request.app.state
     if state.pending >= state.settings.max_pending:
         raise ProblemError(
@@ -50,15 +52,15 @@ async def _run(request: Request, engine: Engine, *arrays: np.ndarray) -> tuple[n
         )
     state.pending += 1
     try:
-        frames, ms = await to_thread.run_sync(engine.timed_predict, *arrays)
+        out, ms = await to_thread.run_sync(engine.timed_predict, frames, past, actions)
     except RequestError as e:
         raise ProblemError(e.status, e.detail) from e
     finally:
         state.pending -= 1
-    n, t = frames.shape[:2]
+    n, t = out.shape[:2]
     state.frames_total.inc(n * t)
     state.predict_seconds.observe(ms / 1000.0)
-    return frames, ms
+    return out, ms
 
 
 def _decode_json(body: bytes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -53,7 +53,7 @@ class Explorer:
         # steer back inside the workspace instead of grinding against its walls
         self.v += np.clip(WORKSPACE_LO - (ee + self.v), 0, None) * 1.5
         self.v -= np.clip((ee + self.v) - WORKSPACE_HI, 0, None) * 1.5
-        step = self.v * min(1.0, MAX_STEP_M / (np.linalg.norm(self.v) + 1e-9))
+        step = self.v * min(1.0, float(MAX_STEP_M / (np.linalg.norm(self.v) + 1e-9)))
         if self.rng.random() < self.toggle_p:
             self.g = 1.0 - self.g
         rot = self.rng.normal(0, 0.08, 3) if self.rng.random() < self.rot_p else np.zeros(3)

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, cast
 
 import torch
 import torch.nn.functional as F
@@ -79,7 +79,8 @@ class ActConv(nn.Module):
         self.prelu = nn.PReLU(cout)
 
     def forward(self, x: Tensor, cond: Tensor) -> Tensor:
-        return self.prelu(self.conv(x) + self.act(cond)[:, :, None, None])
+        out: Tensor = self.prelu(self.conv(x) + self.act(cond)[:, :, None, None])
+        return out
 
 
 def _subpixel_taps() -> Tensor:
@@ -129,7 +130,7 @@ class MVFB(nn.Module):
         self.lastconv = nn.ConvTranspose2d(width // 4 + 8, OUT_CH, 4, 2, 1)
         with torch.no_grad():  # small first updates keep the start near copy-last-frame
             self.lastconv.weight.mul_(0.1)
-            self.lastconv.bias.zero_()
+            self.lastconv.bias.zero_()  # type: ignore[union-attr]  # made with a bias
         # Flow is in pixels: pooling by `scale` must divide it by `scale` too.
         cs = torch.ones(BLOCK_CH)
         cs[FLOW] = 1.0 / scale
@@ -138,7 +139,7 @@ class MVFB(nn.Module):
     def forward(self, x: Tensor, cond: Tensor) -> Tensor:
         """``x`` = [img0, img1, warp0, warp1, flow, mask] → Δ[flow, mask] ``[B, 5, H, W]``."""
         s = self.scale
-        coarse = x if s == 1 else F.avg_pool2d(x, s) * self.coarse_scale
+        coarse = x if s == 1 else F.avg_pool2d(x, s) * cast(Tensor, self.coarse_scale)
         f = self.conv0b(self.conv0a(coarse, cond))
         f = self.conv_sq(self.convblock(f) + f)
         f = F.interpolate(f, scale_factor=2 * s, mode="bilinear", align_corners=False)
@@ -238,13 +239,14 @@ class DMVFNAct(nn.Module):
 
     def condition(self, a_prev: Tensor, a_cur: Tensor, a_next: Tensor) -> Tensor:
         """The three actions of Eq. 5, normalised, as one ``[B, 21]`` vector."""
-        s = self.action_scale
+        s = cast(Tensor, self.action_scale)
         return torch.cat((a_prev / s, a_cur / s, a_next / s), 1)
 
     def route_probs(self, img0: Tensor, img1: Tensor, cond: Tensor) -> Tensor:
         p = self.routing(img0, img1, cond)
         # DMVFN: normalise so that about `route_budget` blocks are expected to run.
-        return (p / (p.sum(1, keepdim=True) + 1e-6) * self.config.route_budget).clamp(0, 1)
+        probs: Tensor = (p / (p.sum(1, keepdim=True) + 1e-6) * self.config.route_budget).clamp(0, 1)
+        return probs
 
     def forward_train(
         self, img0: Tensor, img1: Tensor, cond: Tensor, gates: Tensor | None = None

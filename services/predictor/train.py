@@ -141,7 +141,7 @@ def main(argv: list[str] | None = None) -> None:
         t0 = time.perf_counter()
         loss, l1 = train_step(model, sampler.sample(args.batch))
         opt.zero_grad(set_to_none=True)
-        loss.backward()
+        loss.backward()  # type: ignore[no-untyped-call]
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
         opt.step()
         step += 1

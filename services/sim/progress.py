@@ -15,7 +15,7 @@ class along its MRO, so a task variant that subclasses a family inherits its mea
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any, TypeVar
 
 import numpy as np
@@ -77,7 +77,7 @@ def has_measure(task: type[Task]) -> bool:
     return any(c in MEASURES for c in task.__mro__)
 
 
-def _d(a: np.ndarray, b: np.ndarray) -> float:
+def _d(a: np.ndarray | Sequence[float], b: np.ndarray | Sequence[float]) -> float:
     return float(np.linalg.norm(np.asarray(a, float) - np.asarray(b, float)))
 
 

@@ -158,7 +158,7 @@ async def _scene_state(
         if p.depth is not None and p.camera is not None:
             pts = surface_points(best, p.depth, p.camera)
             c = None if pts is None else centre_3d(best, p.depth, p.camera, cls == GRIPPER, pts)
-            if c is not None:
+            if pts is not None and c is not None:
                 state.centres[cls] = c
                 if cls in surfaces:
                     state.points[cls] = pts

@@ -530,6 +530,10 @@ def direction(
         signs = _signs(delta, p.deadband_m)
         ee_z = float(s.centres[GRIPPER][2])
         why = f"3-D offset to {goal_name}: {np.round(delta, 3).tolist()} m, fingertips z {ee_z:.3f}"
+    elif ee_box is None:  # felt, not seen, and no 3-D offset to go by (an opening's lost handle)
+        return DirectionResult(
+            dx=0, dy=0, dz=0, g=int(close), target=goal_name, reasoning=f"{GRIPPER} not visible"
+        )
     else:
         depth = default_depth_m
         if camera is not None and GRIPPER in s.centres:

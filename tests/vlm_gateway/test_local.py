@@ -422,6 +422,19 @@ def test_an_object_hidden_under_fingers_opened_over_its_destination_was_placed()
     assert rules.current_subtask(plan, 0, s, p) == 2  # not "pick the peach" again
 
 
+def test_a_felt_gripper_with_no_offset_to_go_by_gets_no_direction_not_an_error() -> None:
+    # out of view, placed by proprioception, pulling a handle whose body is not seen: no joint
+    # axis, so no 3-D offset, and no gripper box for the image offset either
+    p = rules.RuleParams()
+    pull = SubTask(verb="pull", target="drawer_handle")
+    s = _state(drawer_handle=(0.6, 0.0, 0.1))
+    s.hints.update(ee_x_m=0.61, ee_y_m=-0.38, ee_z_m=0.09)
+    rules.apply_proprioception(s)
+    assert rules.GRIPPER in s.centres and rules.GRIPPER not in s.boxes
+    d = rules.direction(pull, "drawer_handle", s, p, None)
+    assert (d.dx, d.dy, d.dz) == (0, 0, 0) and d.reasoning == "gripper not visible"
+
+
 def test_a_gripper_out_of_view_is_steered_by_its_proprioceptive_position() -> None:
     p = rules.RuleParams()
     pick = SubTask(verb="pick", target="towel")

@@ -195,7 +195,7 @@ class Task(ABC):
         ]
 
 
-def const(p: Sequence[float]) -> Callable[[], np.ndarray]:
+def const(p: Sequence[float] | np.ndarray) -> Callable[[], np.ndarray]:
     arr = np.asarray(p, float)
     return lambda: arr.copy()
 

@@ -71,7 +71,7 @@ class MoveBlocksToAreas(Task):
             self.areas = {b: names[int(i)] for b, i in zip(self.blocks, picked, strict=False)}
             starts = self._starts()
             order = None if starts is None else self.order(starts)
-            if order is not None:
+            if starts is not None and order is not None:
                 self.blocks = order  # the instruction names them in an order that works
                 break
         cx, cy = BOARD_CENTER_M
@@ -114,7 +114,7 @@ class MoveBlocksToAreas(Task):
 
     def order(self, starts: dict[str, np.ndarray]) -> list[str] | None:
         """An order of the pushes in which no push runs through an area already filled."""
-        left, order = list(self.blocks), []
+        left, order = list(self.blocks), list[str]()
         while left:
             free = [
                 b
@@ -131,7 +131,8 @@ class MoveBlocksToAreas(Task):
         return order
 
     def area_xy(self, block: str) -> np.ndarray:
-        return np.asarray(BOARD_CENTER_M) + np.asarray(AREAS[self.areas[block]])
+        xy: np.ndarray = np.asarray(BOARD_CENTER_M) + np.asarray(AREAS[self.areas[block]])
+        return xy
 
     def distance_m(self, block: str) -> float:
         return float(np.linalg.norm(self.world.position(block)[:2] - self.area_xy(block)))

@@ -66,7 +66,7 @@ class Obstructed(Task):
     def build(self) -> None:
         for _ in range(MAX_LAYOUTS):
             try:
-                super().build()
+                super().build()  # type: ignore[safe-super]  # the family's, after the mixin
             except RuntimeError:  # the base task's own sampling ran out: draw again
                 built = False
             else:
@@ -260,7 +260,7 @@ class Obstructed(Task):
         return t
 
     def expert_plan(self) -> list[Waypoint]:
-        legs = super().expert_plan()
+        legs = super().expert_plan()  # type: ignore[safe-super]  # the family's expert
         return [
             Waypoint(self.over(w.target), w.grip, w.tol_m, w.hold_steps, w.speed_m, w.until)
             for w in legs
@@ -287,9 +287,7 @@ class _WipeKeepOut(Obstructed):
         return [*super().down_points(legs), self.world.position("towel")[:2], *sweep]
 
 
-def _variant(
-    base: type[Task], mixin: type[Obstructed], blocked: tuple[int, ...] = (0, 1)
-) -> type[Task]:
+def _variant(base: type[Task], mixin: type, blocked: tuple[int, ...] = (0, 1)) -> type[Task]:
     name = base.name + SUFFIX
     obstacles = OBSTACLES[: len(blocked)]
     attrs = {
