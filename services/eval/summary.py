@@ -69,22 +69,41 @@ def _verdict(a: Cell, b: Cell) -> str:
     return "resolved, higher" if a.rate > b.rate else "resolved, lower"
 
 
+CellKey = tuple[str, str, str]  # (method, task, task input)
+
+
+def by_cell(rows: Sequence[Mapping[str, Any]]) -> dict[CellKey, dict[int, Mapping[str, Any]]]:
+    """Episodes indexed by cell, then seed."""
+    out: dict[CellKey, dict[int, Mapping[str, Any]]] = defaultdict(dict)
+    for r in rows:
+        out[(r["method"], r["task"], r["task_input"])][r["seed"]] = r
+    return out
+
+
+Rows = list[Mapping[str, Any]]
+
+
+def paired(
+    a: Mapping[int, Mapping[str, Any]], b: Mapping[int, Mapping[str, Any]]
+) -> tuple[Rows, Rows]:
+    """Two cells' episodes restricted to the seeds both have (like with like), seed by seed."""
+    common = sorted(set(a) & set(b))
+    return [a[seed] for seed in common], [b[seed] for seed in common]
+
+
+def cell_of(rows: Rows) -> Cell:
+    cell = Cell()
+    for r in rows:
+        cell.add(r)
+    return cell
+
+
 def _same_seeds(
-    results: Sequence[Mapping[str, Any]], a: tuple[str, str, str], b: tuple[str, str, str]
+    by: Mapping[CellKey, Mapping[int, Mapping[str, Any]]], a: CellKey, b: CellKey
 ) -> tuple[Cell, Cell] | None:
-    """Cells of two (method, task, input) restricted to the seeds both have (like with like)."""
-    by = {
-        k: {r["seed"]: r for r in results if (r["method"], r["task"], r["task_input"]) == k}
-        for k in (a, b)
-    }
-    common = sorted(set(by[a]) & set(by[b]))
-    if not common:
-        return None
-    ca, cb = Cell(), Cell()
-    for seed in common:
-        ca.add(by[a][seed])
-        cb.add(by[b][seed])
-    return ca, cb
+    """Cells of two (method, task, input) of one run (``by_cell``) on the seeds both have."""
+    ra, rb = paired(by.get(a, {}), by.get(b, {}))
+    return (cell_of(ra), cell_of(rb)) if ra else None
 
 
 def comparison_table(results: Sequence[Mapping[str, Any]]) -> str:
@@ -95,10 +114,11 @@ def comparison_table(results: Sequence[Mapping[str, Any]]) -> str:
         "|---|---|---|---|---:|---|---|---:|---:|---|",
     ]
     tasks = [t for t in TASKS if any(r["task"] == t for r in results)]
+    by = by_cell(results)
     for planner, other in COMPARISONS:
         for task_input in ("language", "goal"):
             for t in tasks:
-                pair = _same_seeds(results, (planner, t, task_input), (other, t, task_input))
+                pair = _same_seeds(by, (planner, t, task_input), (other, t, task_input))
                 if pair is None:
                     continue
                 a, b = pair
@@ -116,42 +136,32 @@ def against_run(
     """Every cell of this run against the same task, input and method of an ``earlier`` run, on
     the seeds both have, and each method's pooled cells per input: what a change of code or
     defaults between two runs did (the settings records say what changed)."""
-
-    def index(rows: Sequence[Mapping[str, Any]]) -> dict[tuple[str, str, str], dict[int, Any]]:
-        out: dict[tuple[str, str, str], dict[int, Any]] = defaultdict(dict)
-        for r in rows:
-            out[(r["task"], r["task_input"], r["method"])][r["seed"]] = r
-        return out
-
-    mine, theirs = index(results), index(earlier)
+    mine, theirs = by_cell(results), by_cell(earlier)
     order = {t: i for i, t in enumerate(TASKS)} | {m: i for i, m in enumerate(METHODS)}
     out = [
         f"| task | input | method | n | `{name}` % [CI] | this run % [CI] | Δ pts "
         "| Δ mean steps | verdict |",
         "|---|---|---|---:|---|---|---:|---:|---|",
     ]
-    pooled: dict[tuple[str, str], tuple[Cell, Cell]] = {}
-    keys = sorted(set(mine) & set(theirs), key=lambda k: (k[1] != "language",
-                  order.get(k[2], 99), order.get(k[0], 99), k))  # fmt: skip
-    for task, task_input, method in keys:
-        common = sorted(set(mine[task, task_input, method]) & set(theirs[task, task_input, method]))
-        if not common:
-            continue
-        a, b = Cell(), Cell()
-        pa, pb = pooled.setdefault((task_input, method), (Cell(), Cell()))
-        for seed in common:
-            for cell, rows in ((a, theirs), (b, mine), (pa, theirs), (pb, mine)):
-                cell.add(rows[task, task_input, method][seed])
+    pooled: dict[tuple[str, str], tuple[Rows, Rows]] = {}
+    keys = sorted(set(mine) & set(theirs), key=lambda k: (k[2] != "language",
+                  order.get(k[0], 99), order.get(k[1], 99), k))  # fmt: skip
+    rows = []
+    for method, task, task_input in keys:
+        ra, rb = paired(theirs[method, task, task_input], mine[method, task, task_input])
+        if ra:
+            pa, pb = pooled.setdefault((task_input, method), ([], []))
+            pa += ra
+            pb += rb
+            rows.append((task, task_input, method, cell_of(ra), cell_of(rb)))
+    rows += [
+        ("all of the above", i, m, cell_of(ra), cell_of(rb)) for (i, m), (ra, rb) in pooled.items()
+    ]
+    for task, task_input, method, a, b in rows:
         out.append(
             f"| {task} | {task_input} | {method} | {a.n} | {a.rate_ci()} | {b.rate_ci()} "
             f"| {100 * (b.rate - a.rate):+.0f} | {b.mean_steps - a.mean_steps:+.1f} "
             f"| {_verdict(b, a)} |"
-        )
-    for (task_input, method), (a, b) in pooled.items():
-        out.append(
-            f"| all of the above | {task_input} | {method} | {a.n} | {a.rate_ci()} "
-            f"| {b.rate_ci()} | {100 * (b.rate - a.rate):+.0f} "
-            f"| {b.mean_steps - a.mean_steps:+.1f} | {_verdict(b, a)} |"
         )
     return "\n".join(out) if len(out) > 2 else f"(no cell shares seeds with `{name}`)"
 
@@ -160,13 +170,14 @@ def ablation_findings(results: Sequence[Mapping[str, Any]]) -> list[str]:
     """The paper's ablation claims, checked with resolved differences only (Wilson intervals
     that do not overlap): each line says on how many tasks the claim is resolved either way."""
     tasks = [t for t in TASKS if any(r["task"] == t for r in results)]
+    by = by_cell(results)
     lines: list[str] = []
 
     def claim(text: str, a: str, b: str, task_input: str, ts: Sequence[str], lower: bool) -> None:
         pairs = [
             (t, p)
             for t in ts
-            if (p := _same_seeds(results, (a, t, task_input), (b, t, task_input))) is not None
+            if (p := _same_seeds(by, (a, t, task_input), (b, t, task_input))) is not None
         ]
         if not pairs:
             return
@@ -233,12 +244,13 @@ def settings_record(results: Sequence[Mapping[str, Any]]) -> str:
     if not recorded:
         return f"not recorded ({missing} episodes)"
     keys = sorted({k for r in recorded for k in r["settings"]})
-    value = {k: {orjson.dumps(r["settings"].get(k)).decode() for r in recorded} for k in keys}
+    encoded = [{k: orjson.dumps(r["settings"].get(k)).decode() for k in keys} for r in recorded]
+    value = {k: {e[k] for e in encoded} for k in keys}
     shared = [f"{k}={next(iter(value[k]))}" for k in keys if len(value[k]) == 1]
     varying = [k for k in keys if len(value[k]) > 1]
     groups: dict[str, set[str]] = defaultdict(set)
-    for r in recorded:
-        sig = ", ".join(f"{k}={orjson.dumps(r['settings'].get(k)).decode()}" for k in varying)
+    for r, e in zip(recorded, encoded, strict=True):
+        sig = ", ".join(f"{k}={e[k]}" for k in varying)
         groups[sig].add(f"{r['task']} {r['method']} ({r['task_input']})")
     parts = [f"{len(recorded)} episodes share {', '.join(shared)}"]
     parts += [f"{sig}: {'; '.join(sorted(cells))}" for sig, cells in groups.items() if sig]
