@@ -6,7 +6,8 @@ Inputs are boxes found in the image (by any locator) and, when depth and camera 
 * Next sub-goal: start after the sub-tasks the caller reports as achieved and after the last one
   the image shows done: ``pick X`` is done when X is held (caller hint ``grasped``, or X's
   centre within ``near_m`` of the fingertips unless the hint ``gripper_closed`` is false),
-  ``reach X`` when the gripper is at X, ``place X → Y`` /
+  ``reach X`` when the gripper is at X (before a push: low, and on X's near side from where X
+  goes), ``place X → Y`` /
   ``push X → region`` when X's centre lies inside Y. The sub-goal is X for pick/reach/push
   and Y for place/wipe/push-to-region.
 * Switcher (w_D of Eq. 14): 0.5 with a goal image on the last (or only) sub-goal: the goal image
@@ -17,8 +18,8 @@ Inputs are boxes found in the image (by any locator) and, when depth and camera 
 * Direction (Eq. 1): sign of the offset from the end effector to where it should go next, per
   world axis (3-D when depth and camera are given, else through the camera's projected axes),
   with a dead band. Picks and presses travel at hover height until within ``grasp_m`` of the
-  target, then descend; a press aims ``press_depth_m`` below the part it presses, with the
-  fingers closed (open fingers straddle a button cap); a pick closes when the fingertips reach
+  target, then descend; a press aims ``press_depth_m`` below the part it presses; presses and
+  pushes close the fingers (open fingers straddle a button cap or a block); a pick closes when the fingertips reach
   the target (a sphere: its equator), and a place opens over the destination. A pick target
   hidden behind the gripper is under it: descend with open fingers to grasp height above the
   table, then close. A wipe goes to the nearest part of the surface still seen.
@@ -36,13 +37,16 @@ from services.common.schemas import Box
 from services.vlm_gateway.scene import GRIPPER, OFF_TABLE
 
 RULES_ID = "local-rules"
-RULES_VERSION = 11
+RULES_VERSION = 12
 """Bumped when a rule changes (the prompt id/version of answers the rules give). v9: goal
 plans where O_t looks like G (v8 refused them); every answer v8 gave is the same. v10: the
 desk tasks' pull / slide (new classes and verbs); a request with no task infers, on a tie,
 the task whose names cover more of the instruction (2 of 166 paraphrases change, to their
 expected plan); the six tasks' templates and every planner episode are answered as in v9.
-v11: φC's answer also gives the ``aim`` point (:func:`aim`); all else as in v10."""
+v11: φC's answer also gives the ``aim`` point (:func:`aim`); all else as in v10. v12: a push to
+a region and the reach before it close the fingers (open ones straddle a block pushed along the
+gap between them), and that reach is done only with the fingertips on the near side of the
+object from its destination (dev seeds: a gripper that slid past the block pushed at nothing)."""
 
 
 @dataclass(frozen=True)
@@ -171,7 +175,7 @@ def _hint(s: SceneState, name: str) -> bool | None:
     return None if v is None else bool(v)
 
 
-def subtask_done(task: SubTask, s: SceneState, p: RuleParams) -> bool:
+def subtask_done(task: SubTask, s: SceneState, p: RuleParams, nxt: SubTask | None = None) -> bool:
     if task.verb == "pick":
         held = _hint(s, "grasped")
         if held is not None:
@@ -182,7 +186,10 @@ def subtask_done(task: SubTask, s: SceneState, p: RuleParams) -> bool:
         obj, ee = s.centres.get(task.target), s.centres.get(GRIPPER)
         if obj is not None and ee is not None:
             low = abs(float(ee[2] - obj[2])) < p.push_height_m
-            return low and float(np.hypot(*(ee - obj)[:2])) < p.near_m + p.approach_m
+            line = _push_line(task, nxt, s, p)
+            # past the object's centre (it slid out from before the fingers): not behind it
+            behind = line is None or float((ee - obj)[:2] @ line[:2]) < 0.0
+            return low and behind and float(np.hypot(*(ee - obj)[:2])) < p.near_m + p.approach_m
         return _near(task.target, GRIPPER, s, p)
     if task.verb in ("place", "push") and task.destination and task.destination != OFF_TABLE:
         # while the gripper holds something, an object it carries over Y is not yet placed:
@@ -250,7 +257,9 @@ def current_subtask(subtasks: list[SubTask], start: int, s: SceneState, p: RuleP
     """Index of the sub-task to work on: after ``start`` and after the last one the image shows
     done (a cube in the bowl means it was picked, whatever the gripper does now)."""
     last = len(subtasks) - 1
-    done = [subtask_done(t, s, p) for t in subtasks]
+    done = [
+        subtask_done(t, s, p, next(iter(subtasks[j + 1 :]), None)) for j, t in enumerate(subtasks)
+    ]
     # only an object seen at its destination settles the past; a held object (or the caller's
     # "grasped") says nothing about *which* pick is done, so picks advance one by one
     settled = [j + 1 for j, t in enumerate(subtasks) if done[j] and t.verb in ("place", "push")]
@@ -496,12 +505,11 @@ def direction(
     default_depth_m: float = 1.0,
 ) -> DirectionResult:
     """φs (Eq. 1) as a rule: signs of the offset from the end effector to where it goes next."""
-    # presses and pushes off the table use closed fingers: open ones straddle a button cap
-    # and land on the edge of a wide flat block
+    # presses and pushes use closed fingers: open ones straddle a button cap, land on the edge
+    # of a wide flat block, and let a block pushed along the gap between them pass through
     close = (
-        task.verb in ("place", "wipe")
-        or is_press(task)
-        or is_push_off(task)
+        task.verb in ("place", "wipe", "push")
+        or (task.verb == "reach" and _push_line(task, nxt, s, p) is not None)
         or is_opening(task)
         or (task.verb == "pick" and _near(goal_name, GRIPPER, s, p))
     )

@@ -354,6 +354,33 @@ def test_a_push_off_the_table_gets_behind_the_object_then_pushes_to_the_nearer_e
     assert rules.direction(avoid, "flat_block", s, p, None).dy == -1  # and push toward -y
 
 
+def _board_state(gripper: tuple[float, float, float]) -> rules.SceneState:
+    """A block on the board, its bottom-right area 19 cm further along +x."""
+    s = _state(gripper=gripper, block=(0.47, 0.085, 0.02), board=(0.55, 0.0, 0.0))
+    s.centres["board:bottom_right"] = np.array([0.66, 0.11, 0.0])
+    return s
+
+
+def test_a_push_to_an_area_closes_the_fingers_and_starts_from_the_near_side() -> None:
+    p = rules.RuleParams()
+    reach = SubTask(verb="reach", target="block")
+    push = SubTask(verb="push", target="block", destination="board:bottom_right")
+    plan = [reach, push]
+    # low, 5 cm behind the block on the line to its area: the reach is done, the push starts
+    behind = _board_state(gripper=(0.42, 0.08, 0.03))
+    assert rules.current_subtask(plan, 0, behind, p) == 1
+    d = rules.direction(push, push.destination, behind, p, None)
+    assert (d.dx, d.g) == (1, 1)  # along the line with closed fingers: open ones straddle it
+    assert rules.direction(reach, "block", behind, p, None, nxt=push).g == 1
+    # as close, but past the block's centre (it slid out from before the fingers): reach again
+    past = _board_state(gripper=(0.51, 0.08, 0.03))
+    assert rules.current_subtask(plan, 0, past, p) == 0
+    d = rules.direction(reach, "block", past, p, None, nxt=push)
+    assert (d.dx, d.dz) == (-1, 1)  # back over it, to come down behind it
+    # a reach with no push after it leaves the fingers open
+    assert rules.direction(reach, "block", past, p, None).g == 0
+
+
 def test_the_callers_fingertip_height_replaces_the_seen_one() -> None:
     s = _state(gripper=(0.6, -0.1, 0.077), cube=(0.6, -0.1, 0.02))
     s.hints["ee_z_m"] = 0.008  # on the table, fingers hidden behind the cube
