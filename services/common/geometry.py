@@ -60,6 +60,17 @@ class Camera:
         out: np.ndarray = cam @ R.T + t
         return out
 
+    def ray_at_height(self, uv: np.ndarray, z: float) -> np.ndarray | None:
+        """Where the ray through pixel ``uv`` meets the world plane at height ``z`` (None when
+        it runs parallel to it or meets it behind the camera)."""
+        origin = self.world_T_cam[:3, 3]
+        ray = self.unproject(uv, np.asarray(1.0)) - origin
+        if abs(float(ray[2])) < 1e-9:
+            return None
+        t = (z - float(origin[2])) / float(ray[2])
+        hit: np.ndarray = origin + t * ray
+        return hit if t > 0 else None
+
     def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """World points ``[..., 3]`` → (pixels ``[..., 2]``, depths ``[...]``)."""
         p = np.asarray(points, np.float64)

@@ -169,7 +169,10 @@ async def _scene_state(
 
 
 def _region_centres(state: rules.SceneState, subtasks: list[SubTask], p: Prepared) -> None:
-    """3-D points of named areas ("board:top_left"): their box centre on the depth image."""
+    """3-D points of named areas ("board:top_left"): their box centre on the surface they are
+    part of. The pixel's ray meets the surface's height (its 3-D centre's), so an arm or gripper
+    above the area, seen at that pixel, does not lift the point off the board; the depth at the
+    pixel only where the surface has no 3-D centre."""
     if p.depth is None or p.camera is None:
         return
     h, w = p.depth.shape
@@ -178,6 +181,12 @@ def _region_centres(state: rules.SceneState, subtasks: list[SubTask], p: Prepare
         box = rules.region_box(dest, state.boxes) if ":" in dest else None
         if box is None:
             continue
+        surface = state.centres.get(dest.partition(":")[0])
+        if surface is not None:
+            point = p.camera.ray_at_height(np.array(box.center, float), float(surface[2]))
+            if point is not None:
+                state.centres[dest] = point
+                continue
         u, v = (round(min(max(c, 0), n - 1)) for c, n in zip(box.center, (w, h), strict=True))
         d = float(p.depth[v, u])
         if np.isfinite(d) and d > 0:
@@ -198,8 +207,8 @@ async def _rules_localize(
     state, loc = await _scene_state(gw, spec, p, list(scene), wiped)
     _region_centres(state, subtasks, p)
     seen = dict(state.boxes)  # the answer reports what was seen; the rules also use the hidden
-    cam_xy = None if p.camera is None else np.asarray(p.camera.world_T_cam)[:2, 3]
-    hidden = rules.fill_occluded(subtasks, state, cam_xy, gw.rules)
+    cam_at = None if p.camera is None else np.asarray(p.camera.world_T_cam)[:3, 3]
+    hidden = rules.fill_occluded(subtasks, state, cam_at, gw.rules)
     i = rules.current_subtask(subtasks, _start_index(gw, p, subtasks), state, gw.rules)
     goal = rules.sub_goal_of(subtasks[i])
     goal_box = rules.region_box(goal, seen)

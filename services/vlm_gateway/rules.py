@@ -19,8 +19,9 @@ Inputs are boxes found in the image (by any locator) and, when depth and camera 
   world axis (3-D when depth and camera are given, else through the camera's projected axes),
   with a dead band. Picks and presses travel at hover height until within ``grasp_m`` of the
   target, then descend; a press aims ``press_depth_m`` below the part it presses; presses and
-  pushes close the fingers (open fingers straddle a button cap or a block); a pick closes when the fingertips reach
-  the target (a sphere: its equator), and a place opens over the destination. A pick target
+  pushes close the fingers (open fingers straddle a button cap or a block); a pick closes when
+  the fingertips reach the target (a sphere: its equator), and a place opens over the
+  destination. A pick target
   hidden behind the gripper is under it: descend with open fingers to grasp height above the
   table, then close. A wipe goes to the nearest part of the surface still seen.
 """
@@ -43,10 +44,14 @@ plans where O_t looks like G (v8 refused them); every answer v8 gave is the same
 desk tasks' pull / slide (new classes and verbs); a request with no task infers, on a tie,
 the task whose names cover more of the instruction (2 of 166 paraphrases change, to their
 expected plan); the six tasks' templates and every planner episode are answered as in v9.
-v11: φC's answer also gives the ``aim`` point (:func:`aim`); all else as in v10. v12: a push to
-a region and the reach before it close the fingers (open ones straddle a block pushed along the
-gap between them), and that reach is done only with the fingertips on the near side of the
-object from its destination (dev seeds: a gripper that slid past the block pushed at nothing)."""
+v11: φC's answer also gives the ``aim`` point (:func:`aim`); all else as in v10.
+v12, pushes to a named area (move_to_area; dev seeds): closed fingers for the push and the reach
+before it (open ones straddle a block pushed along the gap between them); the reach is
+done only on the object's near side from its destination; a push whose object is not before
+the fingers (slid aside, or gone past) comes behind it again; the object is there with its
+centre in the inner half of the area's box; a pushed object hidden behind the gripper lies on
+down the camera's line of sight, not under the fingers; an area's 3-D point is on its
+surface's plane, not at the depth of an arm above it. The other five tasks: as in v11."""
 
 
 @dataclass(frozen=True)
@@ -78,6 +83,12 @@ class RuleParams:
     """A push off the table starts this far behind the object's centre (clear of a wide one)."""
     """An object to avoid this close (world x) to a push off the table's path blocks that side."""
     hidden_surface_m: float = 0.05
+    area_inner: float = 0.5
+    """An object pushed to a named area is there with its centre in this central fraction of
+    the area's box (the box's edge is further from the area's centre than the area holds)."""
+    hidden_pushed_z_m: float = 0.02
+    """An object pushed to an area, hidden behind the gripper: its centre's height on the
+    camera's line of sight through the fingertips (a block on the table)."""
     """A hidden surface being wiped is taken to lie this far past the gripper (line of sight)."""
     flat_m: float = 0.01
     """A target whose centre is this close to the table top is flat (a towel)."""
@@ -162,12 +173,14 @@ def _near(a: str, b: str, s: SceneState, p: RuleParams, radius_m: float | None =
     return float(np.hypot(ua - ub, va - vb)) < reach
 
 
-def _inside(obj: str, place: str, s: SceneState) -> bool:
+def _inside(obj: str, place: str, s: SceneState, inner: float = 1.0) -> bool:
+    """``obj``'s box centre inside ``place``'s box, shrunk about its centre to ``inner``."""
     box, dest = s.boxes.get(obj), region_box(place, s.boxes)
     if box is None or dest is None:
         return False
-    u, v = box.center
-    return dest.x1 <= u <= dest.x2 and dest.y1 <= v <= dest.y2
+    (u, v), (cu, cv) = box.center, dest.center
+    hw, hh = inner * (dest.x2 - dest.x1) / 2, inner * (dest.y2 - dest.y1) / 2
+    return abs(u - cu) <= hw and abs(v - cv) <= hh
 
 
 def _hint(s: SceneState, name: str) -> bool | None:
@@ -195,7 +208,9 @@ def subtask_done(task: SubTask, s: SceneState, p: RuleParams, nxt: SubTask | Non
         # while the gripper holds something, an object it carries over Y is not yet placed:
         # the carried object's centre can sit further from the fingertips than near_m
         radius = 2 * p.near_m if _hint(s, "grasped") else p.near_m
-        if not _inside(task.target, task.destination, s):
+        # an area of a surface (a third of the board) is reached well inside it, not at its edge
+        inner = p.area_inner if task.verb == "push" and ":" in task.destination else 1.0
+        if not _inside(task.target, task.destination, s, inner):
             return False
         if task.verb == "place" and task.target in s.hidden and _hint(s, "gripper_closed") is False:
             return True  # hidden under fingers opened over Y: let go there (else picked again)
@@ -228,23 +243,33 @@ def apply_proprioception(s: SceneState) -> None:
 def fill_occluded(
     subtasks: list[SubTask],
     s: SceneState,
-    camera_xy: np.ndarray | None = None,
+    camera_at: np.ndarray | None = None,
     p: RuleParams | None = None,
 ) -> list[str]:
     """Plan objects the camera cannot see while the gripper is visible are behind it (the
     camera faces the robot): for the rules they sit at the gripper. A surface being wiped
     (the spill under the towel) lies on, past the gripper along the camera's line of sight, so
-    the wipe carries on into it. Returns their names."""
+    the wipe carries on into it; so does an object pushed to an area (the gripper comes down
+    behind it on the camera's side), down that line to a block's height. ``camera_at``: the
+    camera's world position (x, y, and z for the pushed objects). Returns their names."""
     p = p or RuleParams()
     hidden = []
     wiped = [t.destination for t in subtasks if t.verb == "wipe" and t.destination]
+    pushed = {
+        t.target for t in subtasks if t.verb == "push" and t.destination not in (None, OFF_TABLE)
+    }
     for name in dict.fromkeys([*(t.target for t in subtasks), *wiped]):
         if name not in s.boxes and GRIPPER in s.boxes:
             s.boxes[name] = s.boxes[GRIPPER].model_copy(update={"label": name, "score": 0.3})
             if GRIPPER in s.centres:
-                s.centres[name] = s.centres[GRIPPER].copy()
-                if name in wiped and camera_xy is not None:
-                    view = s.centres[GRIPPER][:2] - camera_xy
+                ee = s.centres[GRIPPER]
+                s.centres[name] = ee.copy()
+                if name in pushed and camera_at is not None and len(camera_at) == 3:
+                    ray = ee - camera_at
+                    if ray[2] < 0 and ee[2] > p.hidden_pushed_z_m:
+                        s.centres[name] = ee + ray * (p.hidden_pushed_z_m - ee[2]) / ray[2]
+                elif name in wiped and camera_at is not None:
+                    view = ee[:2] - camera_at[:2]
                     norm = float(np.linalg.norm(view))
                     if norm > 1e-6:
                         s.centres[name][:2] += view / norm * p.hidden_surface_m
@@ -434,21 +459,15 @@ def _offset_3d(
             if float(np.hypot(behind[0], behind[1])) > p.grasp_m:
                 behind[2] += p.hover_m
             return behind
+        if not off and not placed:
+            # the object is not before the fingers (it slid aside, or they went past it)
+            return _come_behind(obj, line, ee, p)
         # push along object → destination, low: descend only when too high to touch it
         if not off:
             push_z = obj[2] if ee[2] - obj[2] > p.push_height_m else ee[2]
         return np.array([line[0] * p.push_step_m, line[1] * p.push_step_m, push_z - ee[2]])
     if task.verb == "reach" and line is not None:
-        # come to the far side of the object from the destination, then push
-        obj = s.centres[task.target]
-        target = obj - line * p.approach_m
-        delta: np.ndarray = target - ee
-        # hysteresis from the height it is at: once down, a start point that shifts as the
-        # gripper hides part of the object does not send it back up
-        tol = 2 * p.grasp_m if ee[2] - obj[2] < p.hover_m - p.deadband_m / 3 else p.grasp_m
-        if float(np.hypot(delta[0], delta[1])) > tol:
-            delta[2] += p.hover_m  # travel above, descend behind the object
-        return delta
+        return _come_behind(s.centres[task.target], line, ee, p)
     goal = s.centres.get(goal_name)
     if goal is None:
         return None
@@ -469,6 +488,17 @@ def _offset_3d(
     far = float(np.hypot(delta[0], delta[1])) > p.grasp_m
     if far and (task.verb in ("pick", "place") or pressing):
         delta[2] += p.hover_m + (p.press_depth_m if pressing else 0.0)  # travel above it
+    return delta
+
+
+def _come_behind(obj: np.ndarray, line: np.ndarray, ee: np.ndarray, p: RuleParams) -> np.ndarray:
+    """To the far side of the object from its destination, at its height, to push it from."""
+    delta: np.ndarray = obj - line * p.approach_m - ee
+    # hysteresis from the height it is at: once down, a start point that shifts as the
+    # gripper hides part of the object does not send it back up
+    tol = 2 * p.grasp_m if ee[2] - obj[2] < p.hover_m - p.deadband_m / 3 else p.grasp_m
+    if float(np.hypot(delta[0], delta[1])) > tol:
+        delta[2] += p.hover_m  # travel above, descend behind the object
     return delta
 
 

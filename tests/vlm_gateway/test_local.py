@@ -381,6 +381,72 @@ def test_a_push_to_an_area_closes_the_fingers_and_starts_from_the_near_side() ->
     assert rules.direction(reach, "block", past, p, None).g == 0
 
 
+def test_a_block_that_slid_from_before_the_fingers_is_pushed_from_behind_again() -> None:
+    p = rules.RuleParams()
+    push = SubTask(verb="push", target="block", destination="board:bottom_right")
+    # low and behind it, but 5 cm to its side: the fingers would push past it
+    aside = _board_state(gripper=(0.42, 0.03, 0.03))
+    d = rules.direction(push, push.destination, aside, p, None)
+    assert (d.dx, d.dy, d.g) == (0, 1, 1)  # sideways to the point behind it, not along the line
+    lined_up = _board_state(gripper=(0.43, 0.08, 0.03))
+    d = rules.direction(push, push.destination, lined_up, p, None)
+    assert (d.dx, d.dy) == (1, 0)  # before the fingers: push
+
+
+def test_a_block_at_the_edge_of_its_area_is_pushed_on_into_it() -> None:
+    p = rules.RuleParams()
+    push = SubTask(verb="push", target="block", destination="board:bottom_right")
+    s = _board_state(gripper=(0.3, 0.0, 0.2))
+    board = s.boxes["board"]
+    area = rules.region_box(push.destination, s.boxes)
+    assert area is not None and board is not None
+    w = area.x2 - area.x1
+    for u, done in ((area.x1 + 0.1 * w, False), ((area.x1 + area.x2) / 2, True)):
+        cv = (area.y1 + area.y2) / 2
+        s.boxes["block"] = s.boxes["block"].model_copy(
+            update={"x1": u - 0.5, "x2": u + 0.5, "y1": cv - 0.5, "y2": cv + 0.5}
+        )
+        assert rules.subtask_done(push, s, p) is done, u
+
+
+def test_a_pushed_block_hidden_behind_the_gripper_lies_down_the_line_of_sight() -> None:
+    p = rules.RuleParams()
+    plan = [
+        SubTask(verb="reach", target="block"),
+        SubTask(verb="push", target="block", destination="board:top_left"),
+    ]
+    s = _state(gripper=(0.62, -0.09, 0.07), board=(0.55, 0.0, 0.0))
+    camera = np.array([1.2, 0.0, 0.6])  # in front of the robot and above, looking back at it
+    assert rules.fill_occluded(plan, s, camera, p) == ["block"]
+    c = s.centres["block"]
+    assert c[2] == pytest.approx(p.hidden_pushed_z_m)
+    ray = (s.centres["gripper"] - camera) / np.linalg.norm(s.centres["gripper"] - camera)
+    assert np.allclose(np.cross(c - camera, ray), 0.0, atol=1e-9)  # on the gripper's ray
+    assert c[0] < 0.62  # beyond the gripper from the camera, not under it
+
+
+def test_an_area_centre_stays_on_its_surface_under_an_arm_seen_at_its_pixel() -> None:
+    from types import SimpleNamespace
+
+    from services.common.geometry import Camera, intrinsics_from_fov, look_at
+    from services.vlm_gateway.handlers import _region_centres
+
+    cam = Camera(intrinsics_from_fov(64, 64, 60.0), look_at(np.array([1.2, 0, 0.6]), np.zeros(3)))
+    depth = np.full((64, 64), 1.3, np.float32)
+    s = _state(gripper=(0.3, 0.0, 0.2), board=(0.55, 0.0, 0.003))
+    s.boxes["board"] = s.boxes["board"].model_copy(update={"x1": 10, "y1": 20, "x2": 50, "y2": 60})
+    push = SubTask(verb="push", target="block", destination="board:top_left")
+    box = rules.region_box(push.destination, s.boxes)
+    assert box is not None
+    u, v = (round(c) for c in box.center)
+    depth[v, u] = 0.5  # an arm above the area, at that pixel
+    _region_centres(s, [push], SimpleNamespace(depth=depth, camera=cam))  # type: ignore[arg-type]
+    point = s.centres[push.destination]
+    assert point[2] == pytest.approx(0.003)
+    (pu, pv), _ = cam.project(point)
+    assert (pu, pv) == pytest.approx(box.center)
+
+
 def test_the_callers_fingertip_height_replaces_the_seen_one() -> None:
     s = _state(gripper=(0.6, -0.1, 0.077), cube=(0.6, -0.1, 0.02))
     s.hints["ee_z_m"] = 0.008  # on the table, fingers hidden behind the cube
