@@ -112,10 +112,11 @@ class PlannerSettings(ServiceSettings):
     tracker_colour_weight: float = Field(
         default=0.5, ge=0, description="weight of the vocabulary colour prior in the tracker score"
     )
-    vlm_cost_target: Literal["sub_goal", "aim"] = Field(
+    vlm_cost_target: Literal["sub_goal", "aim", "reach_aim"] = Field(
         default="sub_goal",
-        description="Eq. 12's attraction: to the tracked sub-goal's centre (the paper), or to "
-        "φC's aim point where it gives one (where φs's direction heads; docs/planner.md)",
+        description="Eq. 12's attraction: to the tracked sub-goal's centre (the paper), to "
+        "φC's aim point where it gives one (where φs's direction heads; docs/planner.md), or "
+        "to the aim in reach sub-tasks only (the approach behind an object before a push)",
     )
     interference_weight: float = Field(default=1.0, ge=0, description="Eq. 12 second term")
     interference_radius_px: float = Field(

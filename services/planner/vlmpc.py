@@ -275,7 +275,9 @@ class VLMPC:
         t1 = time.perf_counter()
         c = centres(tracked)  # [K, N, T, 2]: e, s, then the interference objects
         target = c[1]
-        if s.vlm_cost_target == "aim" and loc.aim is not None:
+        reaching = loc.subtask is not None and loc.subtask.verb == "reach"
+        aiming = s.vlm_cost_target == "aim" or (s.vlm_cost_target == "reach_aim" and reaching)
+        if aiming and loc.aim is not None:
             # a fixed image point: where φs's direction heads, not the sub-goal object's centre
             target = torch.tensor([loc.aim[0] * sx, loc.aim[1] * sy]).expand_as(c[1])
         radius = s.interference_radius_px * size / 64.0

@@ -132,6 +132,17 @@ def test_the_aim_point_replaces_the_sub_goal_centre_in_eq_12_when_asked() -> Non
         costs[target] = cost.tolist()
     assert costs["sub_goal"][0] < costs["sub_goal"][1]
     assert costs["aim"][1] < costs["aim"][0]
+    # reach_aim: the aim only while reaching an object to push (no sub-task named: the centre)
+    reach, pick = SubTask(verb="reach", target="cube"), SubTask(verb="pick", target="cube")
+    for subtask, want in (
+        (None, costs["sub_goal"]),
+        (reach, costs["aim"]),
+        (pick, costs["sub_goal"]),
+    ):
+        planner = make_planner("vlmpc", PlannerSettings(vlm_cost_target="reach_aim"))
+        named = loc.model_copy(update={"subtask": subtask})
+        cost, _ = planner._vlm_cost(named, (64, 64, 3), o_t, frames, {})  # type: ignore[attr-defined]
+        assert cost.tolist() == want, subtask
     no_aim = loc.model_copy(update={"aim": None})  # a backend that gives none: the paper's form
     planner = make_planner("vlmpc", PlannerSettings(vlm_cost_target="aim"))
     cost, _ = planner._vlm_cost(no_aim, (64, 64, 3), o_t, frames, {})  # type: ignore[attr-defined]
