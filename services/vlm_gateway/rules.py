@@ -38,7 +38,7 @@ from services.common.schemas import Box
 from services.vlm_gateway.scene import GRIPPER, OFF_TABLE
 
 RULES_ID = "local-rules"
-RULES_VERSION = 12
+RULES_VERSION = 13
 """Bumped when a rule changes (the prompt id/version of answers the rules give). v9: goal
 plans where O_t looks like G (v8 refused them); every answer v8 gave is the same. v10: the
 desk tasks' pull / slide (new classes and verbs); a request with no task infers, on a tie,
@@ -51,7 +51,10 @@ done only on the object's near side from its destination; a push whose object is
 the fingers (slid aside, or gone past) comes behind it again; the object is there with its
 centre in the inner half of the area's box; a pushed object hidden behind the gripper lies on
 down the camera's line of sight, not under the fingers; an area's 3-D point is on its
-surface's plane, not at the depth of an arm above it. The other five tasks: as in v11."""
+surface's plane, not at the depth of an arm above it. The other five tasks: as in v11. v13: a
+place is done with its object in the destination and the fingers open, also while they are
+still beside it (dev seeds: long_horizon's peach was released on the plate, picked up again,
+released, … until the step limit)."""
 
 
 @dataclass(frozen=True)
@@ -212,8 +215,10 @@ def subtask_done(task: SubTask, s: SceneState, p: RuleParams, nxt: SubTask | Non
         inner = p.area_inner if task.verb == "push" and ":" in task.destination else 1.0
         if not _inside(task.target, task.destination, s, inner):
             return False
-        if task.verb == "place" and task.target in s.hidden and _hint(s, "gripper_closed") is False:
-            return True  # hidden under fingers opened over Y: let go there (else picked again)
+        if task.verb == "place" and _hint(s, "gripper_closed") is False:
+            # in Y with the fingers opened: let go there, even while they are still beside it
+            # (else the next step picks it up again, and the two alternate)
+            return True
         return not _near(task.target, GRIPPER, s, p, radius)
     return False  # press / push off / wipe: the last word belongs to the task's success check
 

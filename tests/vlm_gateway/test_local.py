@@ -135,6 +135,29 @@ def test_a_placed_object_means_the_pick_is_behind_us() -> None:
     assert rules.current_subtask(plan, 0, s, rules.RuleParams()) == 1
 
 
+def test_an_object_let_go_in_its_destination_is_placed_while_the_fingers_are_beside_it() -> None:
+    from services.common.schemas import Box
+
+    plan = [
+        SubTask(verb="pick", target="peach"),
+        SubTask(verb="place", target="peach", destination="plate"),
+        SubTask(verb="pick", target="towel"),
+    ]
+    boxes = {
+        "gripper": Box(x1=48, y1=40, x2=56, y2=50),
+        "peach": Box(x1=50, y1=50, x2=58, y2=58),
+        "plate": Box(x1=40, y1=44, x2=70, y2=66),
+        "towel": Box(x1=5, y1=5, x2=15, y2=15),
+    }
+    centres = {"gripper": (0.42, 0.2, 0.026), "peach": (0.43, 0.2, 0.03), "plate": (0.43, 0.2, 0.0)}
+    s = rules.SceneState(boxes=boxes, centres={k: np.array(v) for k, v in centres.items()})
+    p = rules.RuleParams()
+    s.hints.update(gripper_closed=True, grasped=True)  # still holding it over the plate
+    assert rules.current_subtask(plan, 0, s, p) == 1
+    s.hints.update(gripper_closed=False, grasped=False)  # opened: it is placed, not to pick again
+    assert rules.current_subtask(plan, 0, s, p) == 2
+
+
 def test_long_horizon_progress_with_the_grasped_hint() -> None:
     _, plan = parse_instruction("put the peach on the plate and then clean the spill", VOCAB)
     p = rules.RuleParams()
