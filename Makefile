@@ -78,10 +78,13 @@ eval-v3: $(STAMP)
 	  --base-port 17300 --tasks all --methods vlmpc,vlmpc-prior --inputs all --seeds test:20 --parallel 1
 	$(BIN)/python -m services.eval report --name protocol-v3 --runs-dir results --against protocol-v2
 
-## move_to_area again with the local rules v12 (pushes to an area): VLMPC and its baseline
+## VLMPC and its baseline again with the local rules v12-v13: move_to_area (pushes to an area),
+## long_horizon on language input (a place let go beside its object)
 eval-v4: $(STAMP)
 	$(BIN)/python -m services.eval run --name protocol-v4 --runs-dir results --launch \
 	  --base-port 17400 --tasks move_to_area --methods vlmpc,vlmpc-prior --inputs all --seeds test:20 --parallel 1
+	$(BIN)/python -m services.eval run --name protocol-v4 --runs-dir results --launch \
+	  --base-port 17400 --tasks long_horizon --methods vlmpc,vlmpc-prior --inputs language --seeds test:20 --parallel 1
 	$(BIN)/python -m services.eval report --name protocol-v4 --runs-dir results --against protocol-v3
 
 compose-check:
