@@ -162,6 +162,11 @@ class LocalizeResult(Strict):
         description="[u, v] pixels of O_t: where the end effector's box centre should head "
         "next (the point the direction φs gave aims at); None where the backend gives none",
     )
+    moved: Box | None = Field(
+        default=None,
+        description="the object the sub-task moves to s_t (X of push X → an area, place X → Y), "
+        "where the backend gives it: the moved-object term of Eq. 12 tracks it (docs/planner.md)",
+    )
 
 
 class SwitchResult(Strict):

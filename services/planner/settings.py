@@ -118,6 +118,12 @@ class PlannerSettings(ServiceSettings):
         "φC's aim point where it gives one (where φs's direction heads; docs/planner.md), or "
         "to the aim in reach sub-tasks only (the approach behind an object before a push)",
     )
+    w_moved: float = Field(
+        default=0.0,
+        ge=0,
+        description="weight of a moved-object term in Eq. 12: Σ_τ ‖c(X_τ) − c(s_τ)‖ for the "
+        "object φC says the sub-task moves (a push to an area, a place); 0: the paper's Eq. 12",
+    )
     interference_weight: float = Field(default=1.0, ge=0, description="Eq. 12 second term")
     interference_radius_px: float = Field(
         default=12.0, gt=0, description="Eq. 12: distance to interference counted up to this"

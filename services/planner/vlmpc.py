@@ -64,12 +64,16 @@ VARIANTS: dict[str, Variant] = {
 
 @functools.cache
 def _colour_table() -> dict[str, tuple[float, float, float]]:
-    vocab = json.loads(VOCABULARY.read_text())
+    classes = json.loads(VOCABULARY.read_text())["classes"]
+    rgb = {key: tuple(float(c) for c in cls["rgb"]) for key, cls in classes.items()}
+    # a class's own name first: "block" is the green block, not the cube it is a synonym of
     table: dict[str, tuple[float, float, float]] = {}
-    for key, cls in vocab["classes"].items():
-        rgb = tuple(float(c) for c in cls["rgb"])
-        for name in [key, key.replace("_", " "), *cls.get("synonyms", [])]:
-            table.setdefault(name.lower(), rgb)  # type: ignore[arg-type]
+    for key in classes:
+        for name in (key, key.replace("_", " ")):
+            table.setdefault(name.lower(), rgb[key])  # type: ignore[arg-type]
+    for key, cls in classes.items():
+        for name in cls.get("synonyms", []):
+            table.setdefault(name.lower(), rgb[key])  # type: ignore[arg-type]
     return table
 
 
@@ -261,6 +265,9 @@ class VLMPC:
         sx, sy = size / rgb_shape[1], size / rgb_shape[0]
         named = [(loc.end_effector, "gripper"), (loc.sub_goal, loc.sub_goal_name)]
         named += [(b, b.label) for b in loc.interference]
+        moved = loc.moved if s.w_moved > 0 else None
+        if moved is not None:  # tracked last: X, the object the sub-task moves to s
+            named.append((moved, moved.label))
         boxes = torch.tensor([scale_box(b, sx, sy) for b, _ in named], dtype=torch.float32)
         colours = [label_colour(lbl) or label_colour(b.label) for b, lbl in named]
         t0 = time.perf_counter()
@@ -281,7 +288,10 @@ class VLMPC:
             # a fixed image point: where φs's direction heads, not the sub-goal object's centre
             target = torch.tensor([loc.aim[0] * sx, loc.aim[1] * sy]).expand_as(c[1])
         radius = s.interference_radius_px * size / 64.0
-        cost = vlm_cost(c[0], target, c[2:].permute(1, 2, 0, 3), s.interference_weight, radius)
+        others = c[2:-1] if moved is not None else c[2:]
+        cost = vlm_cost(c[0], target, others.permute(1, 2, 0, 3), s.interference_weight, radius)
+        if moved is not None:  # where the object goes, not only the gripper (docs/planner.md)
+            cost = cost + s.w_moved * torch.linalg.vector_norm(c[-1] - c[1], dim=-1).sum(dim=1)
         timings["tracking_ms"] = (t1 - t0) * 1000.0
         timings["vlm_cost_ms"] = (time.perf_counter() - t1) * 1000.0
         return cost, tracked

@@ -38,7 +38,7 @@ from services.common.schemas import Box
 from services.vlm_gateway.scene import GRIPPER, OFF_TABLE
 
 RULES_ID = "local-rules"
-RULES_VERSION = 13
+RULES_VERSION = 14
 """Bumped when a rule changes (the prompt id/version of answers the rules give). v9: goal
 plans where O_t looks like G (v8 refused them); every answer v8 gave is the same. v10: the
 desk tasks' pull / slide (new classes and verbs); a request with no task infers, on a tie,
@@ -54,7 +54,8 @@ down the camera's line of sight, not under the fingers; an area's 3-D point is o
 surface's plane, not at the depth of an arm above it. The other five tasks: as in v11. v13: a
 place is done with its object in the destination and the fingers open, also while they are
 still beside it (dev seeds: long_horizon's peach was released on the plate, picked up again,
-released, … until the step limit)."""
+released, … until the step limit). v14: φC's answer also gives ``moved`` (X of a place or a
+push to an area, as seen); all else as in v13."""
 
 
 @dataclass(frozen=True)

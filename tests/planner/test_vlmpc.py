@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+
+import pytest
 import torch
 
 from services.common.gateway_api import LocalizeResult, SubTask
@@ -11,6 +14,7 @@ from services.planner.settings import PlannerSettings
 from services.planner.vlmpc import (
     VARIANTS,
     VLMPC,
+    VOCABULARY,
     holding,
     label_colour,
     remember_progress,
@@ -147,3 +151,44 @@ def test_the_aim_point_replaces_the_sub_goal_centre_in_eq_12_when_asked() -> Non
     planner = make_planner("vlmpc", PlannerSettings(vlm_cost_target="aim"))
     cost, _ = planner._vlm_cost(no_aim, (64, 64, 3), o_t, frames, {})  # type: ignore[attr-defined]
     assert cost.tolist() == costs["sub_goal"]
+
+
+def test_the_moved_object_term_prefers_the_candidate_that_carries_the_block_to_its_area() -> None:
+    """Both candidates move the gripper alike; only in candidate 1 does the block come
+    along toward the area (top right). The paper's Eq. 12 cannot tell them apart; with
+    ``w_moved`` the one whose block nears the area is cheaper."""
+    path = [(20 + 3 * k, 30) for k in range(1, 6)]
+    frames = _frames_of_a_gripper_moving([path, path])
+    frames[:, :, 46:51, 46:51] = 120  # no cube: an empty area there
+    block = torch.tensor([40, 190, 60], dtype=torch.uint8)  # the vocabulary colour of "block"
+    for j in range(5):
+        frames[0, j, 30:34, 30:34] = block  # candidate 0: the block stays put
+        u = 30 + 3 * (j + 1)
+        frames[1, j, 30:34, u : u + 4] = block  # candidate 1: it slides toward the area
+    o_t = frames[0, 0].clone().numpy()
+    o_t[:] = 120
+    o_t[28:32, 18:22] = (230, 40, 230)
+    o_t[30:34, 30:34] = (40, 190, 60)
+    loc = LocalizeResult(
+        end_effector=Box(x1=18, y1=28, x2=22, y2=32, label="gripper"),
+        sub_goal=Box(x1=52, y1=26, x2=60, y2=38, label="board:top_right"),
+        sub_goal_name="board:top_right", subtask_index=1, num_subtasks=2,
+        moved=Box(x1=30, y1=30, x2=34, y2=34, label="block"),
+    )  # fmt: skip
+    costs = {}
+    for w in (0.0, 1.0):
+        planner = make_planner("vlmpc", PlannerSettings(w_moved=w))
+        cost, _ = planner._vlm_cost(loc, (64, 64, 3), o_t, frames, {})  # type: ignore[attr-defined]
+        costs[w] = cost.tolist()
+    assert costs[0.0][0] == pytest.approx(costs[0.0][1], abs=1.0)  # the grey area's centroid
+    assert costs[1.0][1] < costs[1.0][0] - 20.0  # 3 px a step nearer, summed over 5 steps
+
+
+def test_a_class_name_gets_its_own_colour_before_another_class_that_lists_it_as_a_synonym() -> None:
+    """ "block" is the cube's synonym and move_to_area's green block's class: the tracker must
+    follow the green block under that label, not an orange cube that is not there."""
+    classes = json.loads(VOCABULARY.read_text())["classes"]
+    assert "block" in classes["cube"]["synonyms"]
+    for key in classes:
+        assert label_colour(key) == tuple(float(c) for c in classes[key]["rgb"]), key
+    assert label_colour("orange cube") == label_colour("cube")
