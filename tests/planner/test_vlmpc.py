@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 import torch
 
@@ -114,16 +115,21 @@ def _frames_of_a_gripper_moving(paths: list[list[tuple[int, int]]], size: int = 
     return frames
 
 
+def _grey_with(*patches: tuple[int, int, int, int, tuple[int, int, int]]) -> np.ndarray:
+    """O_t: a grey 64² frame with flat patches (y0, y1, x0, x1, rgb)."""
+    o_t = np.full((64, 64, 3), 120, np.uint8)
+    for y0, y1, x0, x1, rgb in patches:
+        o_t[y0:y1, x0:x1] = rgb
+    return o_t
+
+
 def test_the_aim_point_replaces_the_sub_goal_centre_in_eq_12_when_asked() -> None:
     """Candidate 0 heads for the cube's centre, candidate 1 for the point φC aims at (behind
     it): the paper's attraction prefers 0; ``vlm_cost_target: aim`` prefers 1."""
     to_cube = [(16 + 3 * k, 16 + 3 * k) for k in range(1, 6)]
     to_aim = [(16 + 4 * k, 16) for k in range(1, 6)]
     frames = _frames_of_a_gripper_moving([to_cube, to_aim])
-    o_t = frames[0, 0].clone().numpy()
-    o_t[:] = 120
-    o_t[46:51, 46:51] = (200, 30, 30)
-    o_t[14:18, 14:18] = (230, 40, 230)
+    o_t = _grey_with((46, 51, 46, 51, (200, 30, 30)), (14, 18, 14, 18, (230, 40, 230)))
     loc = LocalizeResult(
         end_effector=Box(x1=14, y1=14, x2=18, y2=18, label="gripper"),
         sub_goal=Box(x1=46, y1=46, x2=51, y2=51, label="cube"),
@@ -165,10 +171,7 @@ def test_the_moved_object_term_prefers_the_candidate_that_carries_the_block_to_i
         frames[0, j, 30:34, 30:34] = block  # candidate 0: the block stays put
         u = 30 + 3 * (j + 1)
         frames[1, j, 30:34, u : u + 4] = block  # candidate 1: it slides toward the area
-    o_t = frames[0, 0].clone().numpy()
-    o_t[:] = 120
-    o_t[28:32, 18:22] = (230, 40, 230)
-    o_t[30:34, 30:34] = (40, 190, 60)
+    o_t = _grey_with((28, 32, 18, 22, (230, 40, 230)), (30, 34, 30, 34, (40, 190, 60)))
     loc = LocalizeResult(
         end_effector=Box(x1=18, y1=28, x2=22, y2=32, label="gripper"),
         sub_goal=Box(x1=52, y1=26, x2=60, y2=38, label="board:top_right"),
