@@ -11,7 +11,7 @@ UV     ?= $(BIN)/uv
 TORCH_INDEX_URL ?=
 PIP_TORCH := $(if $(TORCH_INDEX_URL),--extra-index-url $(TORCH_INDEX_URL))
 
-.PHONY: venv lock demo test lint stack eval eval-v3 eval-v4 compose-check clean
+.PHONY: venv lock demo test lint stack eval eval-v3 eval-v4 eval-v5 compose-check clean
 
 # the versions of the lock, hash-checked; then the project itself, without resolving anything
 $(STAMP): pyproject.toml $(LOCKS)/dev.txt
@@ -86,6 +86,12 @@ eval-v4: $(STAMP)
 	$(BIN)/python -m services.eval run --name protocol-v4 --runs-dir results --launch \
 	  --base-port 17400 --tasks long_horizon --methods vlmpc,vlmpc-prior --inputs language --seeds test:20 --parallel 1
 	$(BIN)/python -m services.eval report --name protocol-v4 --runs-dir results --against protocol-v3
+
+## move_to_area once more with the tracker following the green block by its own colour
+eval-v5: $(STAMP)
+	$(BIN)/python -m services.eval run --name protocol-v5 --runs-dir results --launch \
+	  --base-port 17400 --tasks move_to_area --methods vlmpc,vlmpc-prior --inputs all --seeds test:20 --parallel 1
+	$(BIN)/python -m services.eval report --name protocol-v5 --runs-dir results --against protocol-v4
 
 compose-check:
 	docker-compose -f docker-compose.yml config -q
