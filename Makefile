@@ -72,26 +72,27 @@ eval: $(STAMP)
 	$(EVAL) --tasks new --methods vlmpc,vlmpc-prior --inputs language --seeds test:10
 	$(BIN)/python -m services.eval report --name protocol-v2 --runs-dir results --readme README.md
 
-## VLMPC and its baseline again on the shipped defaults (Eq. 3 without the history term)
-eval-v3: $(STAMP)
-	$(BIN)/python -m services.eval run --name protocol-v3 --runs-dir results --launch \
-	  --base-port 17300 --tasks all --methods vlmpc,vlmpc-prior --inputs all --seeds test:20 --parallel 1
-	$(BIN)/python -m services.eval report --name protocol-v3 --runs-dir results --against protocol-v2
+## VLMPC and its baseline (test seeds) in a run of their own, then the report against the last
+VLMPC_RUN = $(BIN)/python -m services.eval run --runs-dir results --launch --methods vlmpc,vlmpc-prior \
+	--seeds test:20 --parallel 1
+REPORT    = $(BIN)/python -m services.eval report --runs-dir results
 
-## VLMPC and its baseline again with the local rules v12-v13: move_to_area (pushes to an area),
-## long_horizon on language input (a place let go beside its object)
+## again on the shipped defaults (Eq. 3 without the history term)
+eval-v3: $(STAMP)
+	$(VLMPC_RUN) --name protocol-v3 --base-port 17300 --tasks all --inputs all
+	$(REPORT) --name protocol-v3 --against protocol-v2
+
+## again with the local rules v12-v13: move_to_area (pushes to an area), long_horizon on
+## language input (a place let go beside its object)
 eval-v4: $(STAMP)
-	$(BIN)/python -m services.eval run --name protocol-v4 --runs-dir results --launch \
-	  --base-port 17400 --tasks move_to_area --methods vlmpc,vlmpc-prior --inputs all --seeds test:20 --parallel 1
-	$(BIN)/python -m services.eval run --name protocol-v4 --runs-dir results --launch \
-	  --base-port 17400 --tasks long_horizon --methods vlmpc,vlmpc-prior --inputs language --seeds test:20 --parallel 1
-	$(BIN)/python -m services.eval report --name protocol-v4 --runs-dir results --against protocol-v3
+	$(VLMPC_RUN) --name protocol-v4 --base-port 17400 --tasks move_to_area --inputs all
+	$(VLMPC_RUN) --name protocol-v4 --base-port 17400 --tasks long_horizon --inputs language
+	$(REPORT) --name protocol-v4 --against protocol-v3
 
 ## move_to_area once more with the tracker following the green block by its own colour
 eval-v5: $(STAMP)
-	$(BIN)/python -m services.eval run --name protocol-v5 --runs-dir results --launch \
-	  --base-port 17400 --tasks move_to_area --methods vlmpc,vlmpc-prior --inputs all --seeds test:20 --parallel 1
-	$(BIN)/python -m services.eval report --name protocol-v5 --runs-dir results --against protocol-v4
+	$(VLMPC_RUN) --name protocol-v5 --base-port 17400 --tasks move_to_area --inputs all
+	$(REPORT) --name protocol-v5 --against protocol-v4
 
 compose-check:
 	docker-compose -f docker-compose.yml config -q
