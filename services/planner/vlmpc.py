@@ -291,7 +291,7 @@ class VLMPC:
         others = c[2:-1] if moved is not None else c[2:]
         cost = vlm_cost(c[0], target, others.permute(1, 2, 0, 3), s.interference_weight, radius)
         if moved is not None:  # where the object goes, not only the gripper (docs/planner.md)
-            cost = cost + s.w_moved * torch.linalg.vector_norm(c[-1] - c[1], dim=-1).sum(dim=1)
+            cost = cost + s.w_moved * vlm_cost(c[-1], c[1])
         timings["tracking_ms"] = (t1 - t0) * 1000.0
         timings["vlm_cost_ms"] = (time.perf_counter() - t1) * 1000.0
         return cost, tracked

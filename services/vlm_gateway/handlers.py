@@ -26,7 +26,7 @@ from services.vlm_gateway.parser import parse
 from services.vlm_gateway.prepare import centre_3d, surface_points
 from services.vlm_gateway.prompts import describe_axes
 from services.vlm_gateway.rules import RULES_ID, RULES_VERSION
-from services.vlm_gateway.scene import GRIPPER, OFF_TABLE, parse_instruction
+from services.vlm_gateway.scene import GRIPPER, parse_instruction
 
 if TYPE_CHECKING:
     from services.vlm_gateway.gateway import Gateway, Spec
@@ -236,9 +236,7 @@ async def _rules_localize(
 
 def _moved(task: SubTask, seen: dict[str, Box]) -> Box | None:
     """X of ``place X → Y`` or ``push X → area``, as seen (not where the rules think it hides)."""
-    if task.verb in ("place", "push") and task.destination not in (None, OFF_TABLE):
-        return seen.get(task.target)
-    return None
+    return seen.get(task.target) if rules.moves_to_destination(task) else None
 
 
 def _match_subtask(gw: Gateway, p: Prepared, said: str) -> tuple[int, list[SubTask]]:

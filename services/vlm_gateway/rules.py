@@ -87,13 +87,13 @@ class RuleParams:
     """A push off the table starts this far behind the object's centre (clear of a wide one)."""
     """An object to avoid this close (world x) to a push off the table's path blocks that side."""
     hidden_surface_m: float = 0.05
+    """A hidden surface being wiped is taken to lie this far past the gripper (line of sight)."""
     area_inner: float = 0.5
     """An object pushed to a named area is there with its centre in this central fraction of
     the area's box (the box's edge is further from the area's centre than the area holds)."""
     hidden_pushed_z_m: float = 0.02
     """An object pushed to an area, hidden behind the gripper: its centre's height on the
     camera's line of sight through the fingertips (a block on the table)."""
-    """A hidden surface being wiped is taken to lie this far past the gripper (line of sight)."""
     flat_m: float = 0.01
     """A target whose centre is this close to the table top is flat (a towel)."""
     flat_grasp_m: float = 0.04
@@ -208,7 +208,7 @@ def subtask_done(task: SubTask, s: SceneState, p: RuleParams, nxt: SubTask | Non
             behind = line is None or float((ee - obj)[:2] @ line[:2]) < 0.0
             return low and behind and float(np.hypot(*(ee - obj)[:2])) < p.near_m + p.approach_m
         return _near(task.target, GRIPPER, s, p)
-    if task.verb in ("place", "push") and task.destination and task.destination != OFF_TABLE:
+    if moves_to_destination(task) and task.destination:  # (the second for the type checker)
         # while the gripper holds something, an object it carries over Y is not yet placed:
         # the carried object's centre can sit further from the fingertips than near_m
         radius = 2 * p.near_m if _hint(s, "grasped") else p.near_m
@@ -261,9 +261,7 @@ def fill_occluded(
     p = p or RuleParams()
     hidden = []
     wiped = [t.destination for t in subtasks if t.verb == "wipe" and t.destination]
-    pushed = {
-        t.target for t in subtasks if t.verb == "push" and t.destination not in (None, OFF_TABLE)
-    }
+    pushed = {t.target for t in subtasks if t.verb == "push" and moves_to_destination(t)}
     for name in dict.fromkeys([*(t.target for t in subtasks), *wiped]):
         if name not in s.boxes and GRIPPER in s.boxes:
             s.boxes[name] = s.boxes[GRIPPER].model_copy(update={"label": name, "score": 0.3})
@@ -289,7 +287,7 @@ def current_subtask(subtasks: list[SubTask], start: int, s: SceneState, p: RuleP
     done (a cube in the bowl means it was picked, whatever the gripper does now)."""
     last = len(subtasks) - 1
     done = [
-        subtask_done(t, s, p, next(iter(subtasks[j + 1 :]), None)) for j, t in enumerate(subtasks)
+        subtask_done(t, s, p, subtasks[j + 1] if j < last else None) for j, t in enumerate(subtasks)
     ]
     # only an object seen at its destination settles the past; a held object (or the caller's
     # "grasped") says nothing about *which* pick is done, so picks advance one by one
@@ -322,6 +320,14 @@ def is_press(task: SubTask) -> bool:
 def is_push_off(task: SubTask) -> bool:
     """A push over the table's edge ("push the flat block off the table")."""
     return task.verb == "push" and task.destination == OFF_TABLE
+
+
+def moves_to_destination(task: SubTask) -> bool:
+    """A place, or a push with somewhere to go on the table: X ends at Y (``place X → Y``,
+    ``push X → board:<area>``)."""
+    return (
+        task.verb in ("place", "push") and bool(task.destination) and task.destination != OFF_TABLE
+    )
 
 
 def is_opening(task: SubTask) -> bool:
