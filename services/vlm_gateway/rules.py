@@ -38,7 +38,7 @@ from services.common.schemas import Box
 from services.vlm_gateway.scene import GRIPPER, OFF_TABLE
 
 RULES_ID = "local-rules"
-RULES_VERSION = 14
+RULES_VERSION = 15
 """Bumped when a rule changes (the prompt id/version of answers the rules give). v9: goal
 plans where O_t looks like G (v8 refused them); every answer v8 gave is the same. v10: the
 desk tasks' pull / slide (new classes and verbs); a request with no task infers, on a tie,
@@ -55,7 +55,8 @@ surface's plane, not at the depth of an arm above it. The other five tasks: as i
 place is done with its object in the destination and the fingers open, also while they are
 still beside it (dev seeds: long_horizon's peach was released on the plate, picked up again,
 released, … until the step limit). v14: φC's answer also gives ``moved`` (X of a place or a
-push to an area, as seen); all else as in v13."""
+push to an area, as seen); all else as in v13. v15: the gripper's proprioceptive position
+(all three axes) replaces the one seen, not its height alone (:func:`apply_proprioception`)."""
 
 
 @dataclass(frozen=True)
@@ -230,20 +231,22 @@ def _number(s: SceneState, name: str) -> float | None:
 
 
 def apply_proprioception(s: SceneState) -> None:
-    """The caller's fingertip height (hint ``ee_z_m``, world frame) replaces the one seen; its
-    whole position (``ee_x_m``, ``ee_y_m``, ``ee_z_m``) stands in for a gripper out of view.
+    """The caller's fingertip position (hints ``ee_x_m``, ``ee_y_m``, ``ee_z_m``, world frame)
+    replaces the one seen, and stands in for a gripper out of view; a height alone replaces
+    only the seen height.
 
     Seen from the front, the lowest visible gripper points are not the fingertips once the
     fingers reach into or behind an object: the seen height was measured up to 7 cm too high
-    with the fingertips on the table, and a pick then keeps descending into it. A gripper that
-    has left the camera's view (past the side of the image) would otherwise get no direction
-    at all, and stay there.
+    with the fingertips on the table, and a pick then keeps descending into it. Toward the
+    table's sides the seen centre drifts sideways with the part of the hand in view (4-9 cm at
+    |y| > 0.25 m on long_horizon's dev seeds), and a pick comes down with a finger on the
+    object. A gripper that has left the camera's view would otherwise get no direction at all.
     """
     xyz = [_number(s, f"ee_{a}_m") for a in "xyz"]
-    if GRIPPER in s.centres and xyz[2] is not None:
-        s.centres[GRIPPER][2] = xyz[2]
-    elif GRIPPER not in s.boxes and all(v is not None for v in xyz):
+    if all(v is not None for v in xyz):
         s.centres[GRIPPER] = np.array(xyz, dtype=np.float64)
+    elif GRIPPER in s.centres and xyz[2] is not None:
+        s.centres[GRIPPER][2] = xyz[2]
 
 
 def fill_occluded(

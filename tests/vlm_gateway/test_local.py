@@ -561,9 +561,25 @@ def test_a_gripper_out_of_view_is_steered_by_its_proprioceptive_position() -> No
     d = rules.direction(pick, "towel", s, p, None)
     assert (d.dx, d.dy) == (0, 1) and "offset" in d.reasoning
     seen = _state(gripper=(0.6, -0.2, 0.1), towel=(0.6, -0.25, 0.017))
-    seen.hints.update(ee_x_m=0.0, ee_y_m=0.0, ee_z_m=0.05)
-    rules.apply_proprioception(seen)  # in view: only the height is taken from the hints
+    seen.hints.update(ee_z_m=0.05)
+    rules.apply_proprioception(seen)  # a height alone replaces only the seen height
     assert seen.centres["gripper"].tolist() == [0.6, -0.2, 0.05]
+
+
+def test_a_pick_beside_the_table_side_comes_down_over_the_object_not_beside_it() -> None:
+    # toward the table's side the seen hand centre drifts sideways (here 4 cm short of the
+    # fingertips): by what is seen the fingers are over the peach, by proprioception they
+    # are 4 cm past it, where a finger would land on it
+    p = rules.RuleParams()
+    pick = SubTask(verb="pick", target="peach")
+    s = _state(gripper=(0.47, 0.24, 0.06), peach=(0.487, 0.244, 0.035))
+    s.tops["peach"] = 0.05
+    assert rules.direction(pick, "peach", s, p, None).dy == 0
+    s.hints.update(ee_x_m=0.476, ee_y_m=0.282, ee_z_m=0.06)
+    rules.apply_proprioception(s)
+    assert s.centres["gripper"].tolist() == [0.476, 0.282, 0.06]
+    d = rules.direction(pick, "peach", s, p, None)
+    assert d.dy == -1 and d.dz == 1  # back over it, at travel height, before coming down
 
 
 def test_a_sphere_is_grasped_at_its_equator() -> None:
