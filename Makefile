@@ -11,7 +11,7 @@ UV     ?= $(BIN)/uv
 TORCH_INDEX_URL ?=
 PIP_TORCH := $(if $(TORCH_INDEX_URL),--extra-index-url $(TORCH_INDEX_URL))
 
-.PHONY: venv lock demo test lint stack eval eval-v3 eval-v4 eval-v5 compose-check clean
+.PHONY: venv lock demo test lint stack eval eval-v3 eval-v4 eval-v5 eval-v6 compose-check clean
 
 # the versions of the lock, hash-checked; then the project itself, without resolving anything
 $(STAMP): pyproject.toml $(LOCKS)/dev.txt
@@ -93,6 +93,13 @@ eval-v4: $(STAMP)
 eval-v5: $(STAMP)
 	$(VLMPC_RUN) --name protocol-v5 --base-port 17400 --tasks move_to_area --inputs all
 	$(REPORT) --name protocol-v5 --against protocol-v4
+
+## every task and input again with the local rules v15 (the gripper's position from
+## proprioception), language input first
+eval-v6: $(STAMP)
+	$(VLMPC_RUN) --name protocol-v6 --base-port 17600 --tasks all --inputs language
+	$(VLMPC_RUN) --name protocol-v6 --base-port 17600 --tasks all --inputs goal
+	$(REPORT) --name protocol-v6 --against protocol-v3
 
 compose-check:
 	docker-compose -f docker-compose.yml config -q

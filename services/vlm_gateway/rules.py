@@ -238,7 +238,7 @@ def apply_proprioception(s: SceneState) -> None:
     Seen from the front, the lowest visible gripper points are not the fingertips once the
     fingers reach into or behind an object: the seen height was measured up to 7 cm too high
     with the fingertips on the table, and a pick then keeps descending into it. Toward the
-    table's sides the seen centre drifts sideways with the part of the hand in view (4-9 cm at
+    table's sides the seen centre drifts sideways with the part of the hand in view (3-10 cm at
     |y| > 0.25 m on long_horizon's dev seeds), and a pick comes down with a finger on the
     object. A gripper that has left the camera's view would otherwise get no direction at all.
     """
