@@ -118,6 +118,12 @@ class PlannerSettings(ServiceSettings):
         "φC's aim point where it gives one (where φs's direction heads; docs/planner.md), or "
         "to the aim in reach sub-tasks only (the approach behind an object before a push)",
     )
+    vlm_cost_space: Literal["image", "world"] = Field(
+        default="image",
+        description="where Eq. 12's distances are measured: between tracked box centres on the "
+        "image (the paper), or in the world: the fingertips' commanded path against the tracked "
+        "objects lifted to their surface height (services/planner/world_cost.py)",
+    )
     w_moved: float = Field(
         default=0.0,
         ge=0,

@@ -29,6 +29,7 @@ from services.common.gateway_api import (
 )
 from services.common.schemas import Box
 from services.planner import conditional_sampling as cs
+from services.planner import world_cost as wc
 from services.planner.base import EpisodeContext, StepDecision, register_planner
 from services.planner.decision import decision_record
 from services.planner.deps import DependencyError, call
@@ -254,15 +255,16 @@ class VLMPC:
     def _vlm_cost(
         self,
         loc: LocalizeResult,
-        rgb_shape: tuple[int, ...],
+        ctx: EpisodeContext,
         o_t: np.ndarray,
         frames: torch.Tensor,
+        seq: torch.Tensor,
         timings: dict[str, float],
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Track e_t, s_t, I_t through the predictions (Eq. 11) → (C_VLM [N] (Eq. 12), boxes)."""
         s, size = self.settings, self.settings.image_size
         assert loc.end_effector is not None and loc.sub_goal is not None
-        sx, sy = size / rgb_shape[1], size / rgb_shape[0]
+        sx, sy = size / ctx.rgb.shape[1], size / ctx.rgb.shape[0]
         named = [(loc.end_effector, "gripper"), (loc.sub_goal, loc.sub_goal_name)]
         named += [(b, b.label) for b in loc.interference]
         moved = loc.moved if s.w_moved > 0 else None
@@ -281,6 +283,12 @@ class VLMPC:
         tracked = track_boxes(torch.from_numpy(o_t), frames, boxes, colours, cfg)
         t1 = time.perf_counter()
         c = centres(tracked)  # [K, N, T, 2]: e, s, then the interference objects
+        if s.vlm_cost_space == "world":
+            world = self._world_cost(ctx, [b for b, _ in named], c, seq, sx, sy, moved is not None)
+            if world is not None:
+                timings["tracking_ms"] = (t1 - t0) * 1000.0
+                timings["vlm_cost_ms"] = (time.perf_counter() - t1) * 1000.0
+                return world, tracked
         target = c[1]
         reaching = loc.subtask is not None and loc.subtask.verb == "reach"
         aiming = s.vlm_cost_target == "aim" or (s.vlm_cost_target == "reach_aim" and reaching)
@@ -295,6 +303,37 @@ class VLMPC:
         timings["tracking_ms"] = (t1 - t0) * 1000.0
         timings["vlm_cost_ms"] = (time.perf_counter() - t1) * 1000.0
         return cost, tracked
+
+    def _world_cost(
+        self,
+        ctx: EpisodeContext,
+        boxes: list[Box],
+        c: torch.Tensor,
+        seq: torch.Tensor,
+        sx: float,
+        sy: float,
+        with_moved: bool,
+    ) -> torch.Tensor | None:
+        """Eq. 12 between world points (services/planner/world_cost.py): the fingertips'
+        commanded path against the tracked objects lifted to their surface heights. None where
+        the sub-goal has no valid depth on O_t (the image-space cost is used then)."""
+        s, size = self.settings, self.settings.image_size
+        full = np.array([[b.x1, b.y1, b.x2, b.y2] for b in boxes[1:]])
+        z = wc.surface_heights(full, ctx.depth, ctx.camera)
+        if not np.isfinite(z[0]):
+            return None
+        cam = ctx.camera.scaled(sx, sy)
+        lifted = {k: wc.lift(cam, c[k + 1], torch.tensor(float(z[k]))) for k in range(len(z))}
+        ee = wc.fingertip_path(np.asarray(ctx.observation.ee_pose.position_m), seq)
+        last = len(z) - 1 if with_moved else len(z)
+        others = [lifted[k] for k in range(1, last) if np.isfinite(z[k])]
+        interference = torch.stack(others, dim=2) if others else None
+        at_goal = lifted[0][0, 0].numpy()
+        radius_m = s.interference_radius_px * size / 64.0 * wc.metres_per_pixel(cam, at_goal)
+        cost = vlm_cost(ee, lifted[0], interference, s.interference_weight, radius_m)
+        if with_moved and np.isfinite(z[-1]):
+            cost = cost + s.w_moved * vlm_cost(lifted[last], lifted[0])
+        return cost
 
     async def step(self, ctx: EpisodeContext) -> StepDecision:
         s, timings = self.settings, dict[str, float]()
@@ -323,7 +362,7 @@ class VLMPC:
             loc, remembered = remember_sub_goal(loc, ctx.state)
             overlays = [b for b in [loc.end_effector, loc.sub_goal, *loc.interference] if b]
             if frames is not None and loc.end_effector is not None and loc.sub_goal is not None:
-                c_vlm, tracked = self._vlm_cost(loc, ctx.rgb.shape, o_t, frames, timings)
+                c_vlm, tracked = self._vlm_cost(loc, ctx, o_t, frames, seq, timings)
         t0 = time.perf_counter()
         if self.variant.costs == "pixel" and c_pixel is None:
             raise ValueError(f"{self.name} needs a goal image (pixel cost only)")

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+from types import SimpleNamespace
+from typing import Any
 
 import numpy as np
 import pytest
@@ -103,6 +105,11 @@ def test_a_place_phi_c_moved_past_stays_achieved() -> None:
     assert state["settled_upto"] == 1  # … the place stays achieved
 
 
+# what ``_vlm_cost`` reads of the episode in image space: the size of O_t (and no actions)
+_IMAGE_CTX: Any = SimpleNamespace(rgb=np.zeros((64, 64, 3), np.uint8))
+_NO_SEQ = torch.zeros((2, 5, 7))
+
+
 def _frames_of_a_gripper_moving(paths: list[list[tuple[int, int]]], size: int = 64) -> torch.Tensor:
     """[N, T, size, size, 3] grey frames with a magenta 4×4 gripper at each (u, v) of each path
     and a red cube fixed at (48, 48)."""
@@ -138,7 +145,7 @@ def test_the_aim_point_replaces_the_sub_goal_centre_in_eq_12_when_asked() -> Non
     costs = {}
     for target in ("sub_goal", "aim"):
         planner = make_planner("vlmpc", PlannerSettings(vlm_cost_target=target))
-        cost, _ = planner._vlm_cost(loc, (64, 64, 3), o_t, frames, {})  # type: ignore[attr-defined]
+        cost, _ = planner._vlm_cost(loc, _IMAGE_CTX, o_t, frames, _NO_SEQ, {})  # type: ignore[attr-defined]
         costs[target] = cost.tolist()
     assert costs["sub_goal"][0] < costs["sub_goal"][1]
     assert costs["aim"][1] < costs["aim"][0]
@@ -151,11 +158,11 @@ def test_the_aim_point_replaces_the_sub_goal_centre_in_eq_12_when_asked() -> Non
     ):
         planner = make_planner("vlmpc", PlannerSettings(vlm_cost_target="reach_aim"))
         named = loc.model_copy(update={"subtask": subtask})
-        cost, _ = planner._vlm_cost(named, (64, 64, 3), o_t, frames, {})  # type: ignore[attr-defined]
+        cost, _ = planner._vlm_cost(named, _IMAGE_CTX, o_t, frames, _NO_SEQ, {})  # type: ignore[attr-defined]
         assert cost.tolist() == want, subtask
     no_aim = loc.model_copy(update={"aim": None})  # a backend that gives none: the paper's form
     planner = make_planner("vlmpc", PlannerSettings(vlm_cost_target="aim"))
-    cost, _ = planner._vlm_cost(no_aim, (64, 64, 3), o_t, frames, {})  # type: ignore[attr-defined]
+    cost, _ = planner._vlm_cost(no_aim, _IMAGE_CTX, o_t, frames, _NO_SEQ, {})  # type: ignore[attr-defined]
     assert cost.tolist() == costs["sub_goal"]
 
 
@@ -181,7 +188,7 @@ def test_the_moved_object_term_prefers_the_candidate_that_carries_the_block_to_i
     costs = {}
     for w in (0.0, 1.0):
         planner = make_planner("vlmpc", PlannerSettings(w_moved=w))
-        cost, _ = planner._vlm_cost(loc, (64, 64, 3), o_t, frames, {})  # type: ignore[attr-defined]
+        cost, _ = planner._vlm_cost(loc, _IMAGE_CTX, o_t, frames, _NO_SEQ, {})  # type: ignore[attr-defined]
         costs[w] = cost.tolist()
     assert costs[0.0][0] == pytest.approx(costs[0.0][1], abs=1.0)  # the grey area's centroid
     assert costs[1.0][1] < costs[1.0][0] - 20.0  # 3 px a step nearer, summed over 5 steps

@@ -1,0 +1,117 @@
+"""Eq. 12 in world coordinates (services/planner/world_cost.py) against the paper's image form."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+
+from services.common.gateway_api import LocalizeResult
+from services.common.geometry import Camera, intrinsics_from_fov, look_at
+from services.common.schemas import Box
+from services.planner import world_cost as wc
+from services.planner.base import make_planner
+from services.planner.settings import PlannerSettings
+
+# the sim's camera (services/sim/world.py): in front of the robot, looking back and down
+CAMERA = Camera(
+    K=intrinsics_from_fov(64, 64, 38.0),
+    world_T_cam=look_at(np.array([0.95, 0.0, 0.85]), np.array([0.5, 0.0, 0.03])),
+)
+HAND_M = np.array([0.0, 0.0, 0.07])  # the hand seen above its fingertips
+GREY, RED, MAGENTA = (120, 120, 120), (200, 30, 30), (230, 40, 230)
+
+
+def _px(point: np.ndarray) -> tuple[float, float]:
+    (u, v), _ = CAMERA.project(np.asarray(point, np.float64))
+    return float(u), float(v)
+
+
+def _depth_of_planes(boxes: list[tuple[tuple[float, float, float, float], float]]) -> np.ndarray:
+    """A 64² depth image of the table (z = 0) with flat tops at the given heights in boxes."""
+    vv, uu = np.mgrid[0:64, 0:64]
+    uv = np.stack([uu, vv], axis=-1).astype(np.float64)
+    height = np.zeros((64, 64))
+    for (x1, y1, x2, y2), z in boxes:
+        height[(uu >= x1) & (uu <= x2) & (vv >= y1) & (vv <= y2)] = z
+    points = wc.lift(CAMERA, torch.from_numpy(uv), torch.from_numpy(height)).double().numpy()
+    return CAMERA.project(points)[1].astype(np.float32)
+
+
+def test_lift_puts_a_pixel_back_on_the_world_point_it_came_from() -> None:
+    rng = np.random.default_rng(0)
+    points = np.column_stack(
+        [rng.uniform(0.3, 0.7, 20), rng.uniform(-0.3, 0.3, 20), rng.uniform(0.0, 0.2, 20)]
+    )
+    uv, _ = CAMERA.project(points)
+    back = wc.lift(CAMERA, torch.from_numpy(uv), torch.from_numpy(points[:, 2])).numpy()
+    assert back == pytest.approx(points, abs=1e-4)
+
+
+def test_a_box_half_hidden_by_the_hand_has_the_objects_height_not_the_hands() -> None:
+    block = (30.0, 24.0, 40.0, 30.0)
+    hand_over_top = (30.0, 24.0, 40.0, 26.0)  # the upper third of the box sees the hand
+    depth = _depth_of_planes([(block, 0.04), (hand_over_top, 0.17)])
+    z = wc.surface_heights(np.array([block]), depth, CAMERA)
+    assert z[0] == pytest.approx(0.04, abs=2e-3)
+    depth[:] = np.nan  # nothing measured there: no height
+    assert np.isnan(wc.surface_heights(np.array([block]), depth, CAMERA)[0])
+
+
+def test_the_fingertips_path_is_the_sum_of_the_commanded_translations() -> None:
+    seq = torch.zeros((1, 3, 7))
+    seq[0, :, 1] = 0.02
+    path = wc.fingertip_path(np.array([0.4, 0.0, 0.1]), seq)
+    assert path[0, :, 1].tolist() == pytest.approx([0.02, 0.04, 0.06])
+    assert path[0, :, 0].tolist() == pytest.approx([0.4] * 3)
+
+
+def _square(img: np.ndarray, uv: tuple[float, float], half: int, rgb: tuple[int, ...]) -> None:
+    u, v = round(uv[0]), round(uv[1])
+    img[v - half : v + half, u - half : u + half] = rgb
+
+
+def test_world_space_follows_the_fingertips_where_the_image_follows_the_hand() -> None:
+    """Candidate A brings the fingertips down toward the block; candidate B moves them toward
+    the camera, which on the image brings the *hand's* box centre nearer the block's while the
+    fingertips end up 13 cm from it. The paper's image-space Eq. 12 prefers B, the world-space
+    form A."""
+    e0, block = np.array([0.45, -0.10, 0.10]), np.array([0.45, 0.05, 0.04])
+    steps = {"A": np.array([0.0, 0.02, -0.01]), "B": np.array([0.02, 0.02, 0.0])}
+    seq = torch.zeros((2, 5, 7))
+    frames = np.zeros((2, 5, 64, 64, 3), np.uint8)
+    frames[:] = GREY
+    for n, d in enumerate(steps.values()):
+        seq[n, :, :3] = torch.from_numpy(np.tile(d, (5, 1)))
+        for t in range(5):
+            _square(frames[n, t], _px(block), 3, RED)
+            _square(frames[n, t], _px(e0 + d * (t + 1) + HAND_M), 2, MAGENTA)
+    o_t = np.zeros((64, 64, 3), np.uint8)
+    o_t[:] = GREY
+    _square(o_t, _px(block), 3, RED)
+    _square(o_t, _px(e0 + HAND_M), 2, MAGENTA)
+    (bu, bv), (hu, hv) = _px(block), _px(e0 + HAND_M)
+    loc = LocalizeResult(
+        end_effector=Box(x1=hu - 2, y1=hv - 2, x2=hu + 2, y2=hv + 2, label="gripper"),
+        sub_goal=Box(x1=bu - 3, y1=bv - 3, x2=bu + 3, y2=bv + 3, label="cube"),
+        sub_goal_name="cube", subtask_index=0, num_subtasks=1,
+    )  # fmt: skip
+    top = (bu - 3, bv - 3, bu + 3, bv + 3)
+    ctx: Any = SimpleNamespace(
+        rgb=o_t,
+        depth=_depth_of_planes([(top, 0.04)]),
+        camera=CAMERA,
+        observation=SimpleNamespace(ee_pose=SimpleNamespace(position_m=e0.tolist())),
+    )
+    costs = {}
+    for space in ("image", "world"):
+        planner: Any = make_planner("vlmpc", PlannerSettings(vlm_cost_space=space))
+        cost, _ = planner._vlm_cost(loc, ctx, o_t, torch.from_numpy(frames), seq, {})
+        costs[space] = cost.tolist()
+    assert costs["image"][1] < costs["image"][0]  # the paper's form: the hand's box nears it
+    assert costs["world"][0] < costs["world"][1]  # the fingertips do in A
+    # metres: Σ_τ ‖e_τ − s‖ of A's commanded path against the block's top (0.475 m)
+    assert costs["world"][0] == pytest.approx(0.475, abs=0.02)
