@@ -119,10 +119,11 @@ class PlannerSettings(ServiceSettings):
         "to the aim in reach sub-tasks only (the approach behind an object before a push)",
     )
     vlm_cost_space: Literal["image", "world"] = Field(
-        default="image",
-        description="where Eq. 12's distances are measured: between tracked box centres on the "
-        "image (the paper), or in the world: the fingertips' commanded path against the tracked "
-        "objects lifted to their surface height (services/planner/world_cost.py)",
+        default="world",
+        description="where Eq. 12's distances are measured: in the world, the fingertips' "
+        "commanded path against the tracked objects lifted to their surface height "
+        "(services/planner/world_cost.py; ranks candidates better on the decision benchmark), "
+        "or between tracked box centres on the image (the paper; vlm_cost_target applies here)",
     )
     w_moved: float = Field(
         default=0.0,

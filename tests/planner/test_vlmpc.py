@@ -110,6 +110,11 @@ _IMAGE_CTX: Any = SimpleNamespace(rgb=np.zeros((64, 64, 3), np.uint8))
 _NO_SEQ = torch.zeros((2, 5, 7))
 
 
+def _image_space(**kw: Any) -> PlannerSettings:
+    """The paper's Eq. 12 between box centres on the image (aim and moved-object options)."""
+    return PlannerSettings(vlm_cost_space="image", **kw)
+
+
 def _frames_of_a_gripper_moving(paths: list[list[tuple[int, int]]], size: int = 64) -> torch.Tensor:
     """[N, T, size, size, 3] grey frames with a magenta 4×4 gripper at each (u, v) of each path
     and a red cube fixed at (48, 48)."""
@@ -144,7 +149,7 @@ def test_the_aim_point_replaces_the_sub_goal_centre_in_eq_12_when_asked() -> Non
     )  # fmt: skip
     costs = {}
     for target in ("sub_goal", "aim"):
-        planner = make_planner("vlmpc", PlannerSettings(vlm_cost_target=target))
+        planner = make_planner("vlmpc", _image_space(vlm_cost_target=target))
         cost, _ = planner._vlm_cost(loc, _IMAGE_CTX, o_t, frames, _NO_SEQ, {})  # type: ignore[attr-defined]
         costs[target] = cost.tolist()
     assert costs["sub_goal"][0] < costs["sub_goal"][1]
@@ -156,12 +161,12 @@ def test_the_aim_point_replaces_the_sub_goal_centre_in_eq_12_when_asked() -> Non
         (reach, costs["aim"]),
         (pick, costs["sub_goal"]),
     ):
-        planner = make_planner("vlmpc", PlannerSettings(vlm_cost_target="reach_aim"))
+        planner = make_planner("vlmpc", _image_space(vlm_cost_target="reach_aim"))
         named = loc.model_copy(update={"subtask": subtask})
         cost, _ = planner._vlm_cost(named, _IMAGE_CTX, o_t, frames, _NO_SEQ, {})  # type: ignore[attr-defined]
         assert cost.tolist() == want, subtask
     no_aim = loc.model_copy(update={"aim": None})  # a backend that gives none: the paper's form
-    planner = make_planner("vlmpc", PlannerSettings(vlm_cost_target="aim"))
+    planner = make_planner("vlmpc", _image_space(vlm_cost_target="aim"))
     cost, _ = planner._vlm_cost(no_aim, _IMAGE_CTX, o_t, frames, _NO_SEQ, {})  # type: ignore[attr-defined]
     assert cost.tolist() == costs["sub_goal"]
 
@@ -187,7 +192,7 @@ def test_the_moved_object_term_prefers_the_candidate_that_carries_the_block_to_i
     )  # fmt: skip
     costs = {}
     for w in (0.0, 1.0):
-        planner = make_planner("vlmpc", PlannerSettings(w_moved=w))
+        planner = make_planner("vlmpc", _image_space(w_moved=w))
         cost, _ = planner._vlm_cost(loc, _IMAGE_CTX, o_t, frames, _NO_SEQ, {})  # type: ignore[attr-defined]
         costs[w] = cost.tolist()
     assert costs[0.0][0] == pytest.approx(costs[0.0][1], abs=1.0)  # the grey area's centroid
