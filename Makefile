@@ -11,7 +11,7 @@ UV     ?= $(BIN)/uv
 TORCH_INDEX_URL ?=
 PIP_TORCH := $(if $(TORCH_INDEX_URL),--extra-index-url $(TORCH_INDEX_URL))
 
-.PHONY: venv lock demo test lint stack eval eval-v3 eval-v4 eval-v5 eval-v6 compose-check clean
+.PHONY: venv lock demo test lint stack eval eval-v3 eval-v4 eval-v5 eval-v6 eval-v7 compose-check clean
 
 # the versions of the lock, hash-checked; then the project itself, without resolving anything
 $(STAMP): pyproject.toml $(LOCKS)/dev.txt
@@ -100,6 +100,16 @@ eval-v6: $(STAMP)
 	$(VLMPC_RUN) --name protocol-v6 --base-port 17600 --tasks all --inputs language
 	$(VLMPC_RUN) --name protocol-v6 --base-port 17600 --tasks all --inputs goal
 	$(REPORT) --name protocol-v6 --against protocol-v3
+
+## Eq. 12 in world coordinates (the default since protocol-v6): vlmpc again, one task after the
+## other so that each finished cell can be kept; vlmpc-prior computes no Eq. 12, so its
+## protocol-v6 episodes (same code path, same seeds) are its cells here
+V7_TASKS := push_off_table move_to_area put_in_bowl wipe_spill push_button long_horizon
+eval-v7: $(STAMP)
+	for t in $(V7_TASKS); do $(BIN)/python -m services.eval run --runs-dir results --launch \
+		--name protocol-v7 --base-port 17800 --methods vlmpc --seeds test:20 --parallel 2 \
+		--inputs language --tasks $$t || exit 1; done
+	$(REPORT) --name protocol-v7 --against protocol-v6
 
 compose-check:
 	docker-compose -f docker-compose.yml config -q
