@@ -283,12 +283,20 @@ class VLMPC:
         tracked = track_boxes(torch.from_numpy(o_t), frames, boxes, colours, cfg)
         t1 = time.perf_counter()
         c = centres(tracked)  # [K, N, T, 2]: e, s, then the interference objects
+        cost = None
         if s.vlm_cost_space == "world":
-            world = self._world_cost(ctx, [b for b, _ in named], c, seq, sx, sy, moved is not None)
-            if world is not None:
-                timings["tracking_ms"] = (t1 - t0) * 1000.0
-                timings["vlm_cost_ms"] = (time.perf_counter() - t1) * 1000.0
-                return world, tracked
+            cost = self._world_cost(ctx, [b for b, _ in named], c, seq, sx, sy, moved is not None)
+        if cost is None:
+            cost = self._image_cost(loc, c, sx, sy, moved is not None)
+        timings["tracking_ms"] = (t1 - t0) * 1000.0
+        timings["vlm_cost_ms"] = (time.perf_counter() - t1) * 1000.0
+        return cost, tracked
+
+    def _image_cost(
+        self, loc: LocalizeResult, c: torch.Tensor, sx: float, sy: float, with_moved: bool
+    ) -> torch.Tensor:
+        """The paper's Eq. 12 between tracked box centres, in pixels at image_size."""
+        s, size = self.settings, self.settings.image_size
         target = c[1]
         reaching = loc.subtask is not None and loc.subtask.verb == "reach"
         aiming = s.vlm_cost_target == "aim" or (s.vlm_cost_target == "reach_aim" and reaching)
@@ -296,13 +304,11 @@ class VLMPC:
             # a fixed image point: where φs's direction heads, not the sub-goal object's centre
             target = torch.tensor([loc.aim[0] * sx, loc.aim[1] * sy]).expand_as(c[1])
         radius = s.interference_radius_px * size / 64.0
-        others = c[2:-1] if moved is not None else c[2:]
+        others = c[2:-1] if with_moved else c[2:]
         cost = vlm_cost(c[0], target, others.permute(1, 2, 0, 3), s.interference_weight, radius)
-        if moved is not None:  # where the object goes, not only the gripper (docs/planner.md)
+        if with_moved:  # where the object goes, not only the gripper (docs/planner.md)
             cost = cost + s.w_moved * vlm_cost(c[-1], c[1])
-        timings["tracking_ms"] = (t1 - t0) * 1000.0
-        timings["vlm_cost_ms"] = (time.perf_counter() - t1) * 1000.0
-        return cost, tracked
+        return cost
 
     def _world_cost(
         self,
@@ -323,7 +329,7 @@ class VLMPC:
         if not np.isfinite(z[0]):
             return None
         cam = ctx.camera.scaled(sx, sy)
-        lifted = {k: wc.lift(cam, c[k + 1], torch.tensor(float(z[k]))) for k in range(len(z))}
+        lifted = [wc.lift(cam, c[k + 1], torch.tensor(float(zk))) for k, zk in enumerate(z)]
         ee = wc.fingertip_path(np.asarray(ctx.observation.ee_pose.position_m), seq)
         last = len(z) - 1 if with_moved else len(z)
         others = [lifted[k] for k in range(1, last) if np.isfinite(z[k])]
