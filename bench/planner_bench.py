@@ -15,6 +15,8 @@ Two modes:
 
     python -m bench.planner_bench                 # compute
     python -m bench.planner_bench --mode stack --steps 5 --rollouts fast,fast@2
+    python -m bench.planner_bench --mode stack --steps 20 \
+        --rollouts fast+vlm_cost_space=image,fast+vlm_cost_space=world
     python -m bench.planner_bench --mode success --seeds 10 --tasks push_button,put_in_bowl \
         --methods vlmpc,vlmpc-rs,vlmpc-pd,vlmpc-vs,vlmpc-oracle
 
@@ -175,9 +177,19 @@ def _stack_cpu_s(pids: dict[str, int]) -> dict[str, float]:
 
 
 def predictor_env(spec: str) -> dict[str, str]:
-    """A ``--rollouts`` entry, ``ROLLOUT`` or ``ROLLOUT@SHARDS``, as the predictor's env."""
-    rollout, _, shards = spec.partition("@")
+    """A ``--rollouts`` entry, ``ROLLOUT[@SHARDS][+KEY=VALUE...]``, as the predictor's env."""
+    rollout, _, shards = spec.split("+")[0].partition("@")
     return {"PREDICTOR_ROLLOUT": rollout, "PREDICTOR_SHARDS": shards or "1"}
+
+
+def episode_params(spec: str) -> dict[str, str]:
+    """The planner settings a ``--rollouts`` entry overrides for its episode, after ``+``
+    (e.g. ``fast+vlm_cost_space=image``): two forms of one step compared under one load."""
+    pairs = [p.partition("=") for p in spec.split("+")[1:]]
+    bad = [k for k, sep, _ in pairs if not sep]
+    if bad:
+        raise SystemExit(f"--rollouts: {bad[0]!r} is not KEY=VALUE")
+    return {k: v for k, _, v in pairs}
 
 
 async def stack_mode(
@@ -203,13 +215,14 @@ async def stack_mode(
                 ports = {"planner": base, "vlm_gateway": base + 1, "predictor": base + 2,
                          "sim": base + 3}  # fmt: skip
                 env = {"PLANNER_RUNS_DIR": "runs/bench", **predictor_env(rollout)}
-                log_dir = Path(f"runs/bench/logs_{rollout.replace('@', '_')}")
+                log_dir = Path(f"runs/bench/logs_{i}_{rollout.split('+')[0].replace('@', '_')}")
                 stack = stacks.enter_context(Stack(ports=ports, env=env, log_dir=log_dir))
                 procs[rollout] = {name: p.pid for name, p in stack.procs.items()}
                 pc = await conns.enter_async_context(PlannerClient(stack.urls()["planner"]))
                 ep = await pc.create_episode(
                     EpisodeCreate(task=task, method=method, seed=0, max_steps=steps,
-                                  params={"num_samples": n, "horizon": t})
+                                  params={"num_samples": n, "horizon": t,
+                                          **episode_params(rollout)})
                 )  # fmt: skip
                 episodes[rollout] = (pc, ep.id)
             cpu0 = {r: _stack_cpu_s(procs[r]) for r in rollouts}
@@ -228,7 +241,7 @@ async def stack_mode(
     print(f"stack mode: {method} on {task}, N={n} T={t}, load average {load0:.1f} -> {load1:.1f}"
           f" (1 min), median ms per step (min, max)")  # fmt: skip
     for rollout in rollouts:
-        print(f"  predictor rollout: {rollout} ({len(rows[rollout])} steps)")
+        print(f"  stack {rollout} ({len(rows[rollout])} steps)")
         for key in rows[rollout][0]:
             vals = [row[key] for row in rows[rollout]]
             print(
@@ -337,7 +350,8 @@ def main() -> None:
         "--rollouts",
         default="fast,fast@2",
         help="stack mode: each stack's predictor, PREDICTOR_ROLLOUT[@PREDICTOR_SHARDS] "
-        "(no @: in-process); 4 ports each from --stack-port",
+        "(no @: in-process), then +KEY=VALUE planner settings for its episode "
+        "(fast+vlm_cost_space=image); 4 ports each from --stack-port",
     )
     ap.add_argument("--stack-port", type=int, default=18040, help="stack mode: first port")
     args = ap.parse_args()
