@@ -162,6 +162,13 @@ class LocalizeResult(Strict):
         description="[u, v] pixels of O_t: where the end effector's box centre should head "
         "next (the point the direction φs gave aims at); None where the backend gives none",
     )
+    aim_m: list[float] | None = Field(
+        default=None,
+        min_length=3,
+        max_length=3,
+        description="[x, y, z] world metres: where the fingertips should go next (the same "
+        "aim in 3-D, for Eq. 12 in world coordinates); None where the backend has no depth",
+    )
     moved: Box | None = Field(
         default=None,
         description="the object the sub-task moves to s_t (X of push X → an area, place X → Y), "

@@ -116,14 +116,15 @@ class PlannerSettings(ServiceSettings):
         default="sub_goal",
         description="Eq. 12's attraction: to the tracked sub-goal's centre (the paper), to "
         "φC's aim point where it gives one (where φs's direction heads; docs/planner.md), or "
-        "to the aim in reach sub-tasks only (the approach behind an object before a push)",
+        "to the aim in reach sub-tasks only (the approach behind an object before a push); "
+        "in world space the aim is φC's 3-D aim_m (the sub-goal where none is given)",
     )
     vlm_cost_space: Literal["image", "world"] = Field(
         default="world",
         description="where Eq. 12's distances are measured: in the world, the fingertips' "
         "commanded path against the tracked objects lifted to their surface height "
         "(services/planner/world_cost.py; ranks candidates better on the decision benchmark), "
-        "or between tracked box centres on the image (the paper; vlm_cost_target applies here)",
+        "or between tracked box centres on the image (the paper)",
     )
     w_moved: float = Field(
         default=0.0,

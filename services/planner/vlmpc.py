@@ -285,12 +285,19 @@ class VLMPC:
         c = centres(tracked)  # [K, N, T, 2]: e, s, then the interference objects
         cost = None
         if s.vlm_cost_space == "world":
-            cost = self._world_cost(ctx, [b for b, _ in named], c, seq, sx, sy, moved is not None)
+            boxes_full = [b for b, _ in named]
+            cost = self._world_cost(loc, ctx, boxes_full, c, seq, sx, sy, moved is not None)
         if cost is None:
             cost = self._image_cost(loc, c, sx, sy, moved is not None)
         timings["tracking_ms"] = (t1 - t0) * 1000.0
         timings["vlm_cost_ms"] = (time.perf_counter() - t1) * 1000.0
         return cost, tracked
+
+    def _aiming(self, loc: LocalizeResult) -> bool:
+        """Whether Eq. 12 attracts to φC's aim (``vlm_cost_target``) instead of s_t."""
+        target = self.settings.vlm_cost_target
+        reaching = loc.subtask is not None and loc.subtask.verb == "reach"
+        return target == "aim" or (target == "reach_aim" and reaching)
 
     def _image_cost(
         self, loc: LocalizeResult, c: torch.Tensor, sx: float, sy: float, with_moved: bool
@@ -298,9 +305,7 @@ class VLMPC:
         """The paper's Eq. 12 between tracked box centres, in pixels at image_size."""
         s, size = self.settings, self.settings.image_size
         target = c[1]
-        reaching = loc.subtask is not None and loc.subtask.verb == "reach"
-        aiming = s.vlm_cost_target == "aim" or (s.vlm_cost_target == "reach_aim" and reaching)
-        if aiming and loc.aim is not None:
+        if self._aiming(loc) and loc.aim is not None:
             # a fixed image point: where φs's direction heads, not the sub-goal object's centre
             target = torch.tensor([loc.aim[0] * sx, loc.aim[1] * sy]).expand_as(c[1])
         radius = s.interference_radius_px * size / 64.0
@@ -312,6 +317,7 @@ class VLMPC:
 
     def _world_cost(
         self,
+        loc: LocalizeResult,
         ctx: EpisodeContext,
         boxes: list[Box],
         c: torch.Tensor,
@@ -322,7 +328,8 @@ class VLMPC:
     ) -> torch.Tensor | None:
         """Eq. 12 between world points (services/planner/world_cost.py): the fingertips'
         commanded path against the tracked objects lifted to their surface heights. None where
-        the sub-goal has no valid depth on O_t (the image-space cost is used then)."""
+        the sub-goal has no valid depth on O_t (the image-space cost is used then). Where
+        ``vlm_cost_target`` aims, the attraction is to φC's world aim (``aim_m``) if given."""
         s, size = self.settings, self.settings.image_size
         full = np.array([[b.x1, b.y1, b.x2, b.y2] for b in boxes[1:]])
         z = wc.surface_heights(full, ctx.depth, ctx.camera)
@@ -336,7 +343,10 @@ class VLMPC:
         interference = torch.stack(others, dim=2) if others else None
         at_goal = lifted[0][0, 0].numpy()
         radius_m = s.interference_radius_px * size / 64.0 * wc.metres_per_pixel(cam, at_goal)
-        cost = vlm_cost(ee, lifted[0], interference, s.interference_weight, radius_m)
+        target = lifted[0]
+        if self._aiming(loc) and loc.aim_m is not None:  # φs's 3-D aim, fixed over τ
+            target = torch.tensor(loc.aim_m, dtype=torch.float32).expand_as(lifted[0])
+        cost = vlm_cost(ee, target, interference, s.interference_weight, radius_m)
         if with_moved and np.isfinite(z[-1]):
             cost = cost + s.w_moved * vlm_cost(lifted[last], lifted[0])
         return cost

@@ -227,6 +227,7 @@ async def _rules_localize(
         num_subtasks=len(subtasks),
         missing=[w for w in wanted if w not in seen],
         aim=rules.aim(subtasks[i], goal, state, gw.rules, p.camera, nxt),
+        aim_m=rules.aim_m(subtasks[i], goal, state, gw.rules, nxt),
         moved=_moved(subtasks[i], seen),
     )
     raw_state = {"subtask_index": i, "hints": state.hints, "behind_gripper": hidden}

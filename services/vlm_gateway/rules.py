@@ -38,7 +38,7 @@ from services.common.schemas import Box
 from services.vlm_gateway.scene import GRIPPER, OFF_TABLE
 
 RULES_ID = "local-rules"
-RULES_VERSION = 15
+RULES_VERSION = 16
 """Bumped when a rule changes (the prompt id/version of answers the rules give). v9: goal
 plans where O_t looks like G (v8 refused them); every answer v8 gave is the same. v10: the
 desk tasks' pull / slide (new classes and verbs); a request with no task infers, on a tie,
@@ -56,7 +56,8 @@ place is done with its object in the destination and the fingers open, also whil
 still beside it (dev seeds: long_horizon's peach was released on the plate, picked up again,
 released, … until the step limit). v14: φC's answer also gives ``moved`` (X of a place or a
 push to an area, as seen); all else as in v13. v15: the gripper's proprioceptive position
-(all three axes) replaces the one seen, not its height alone (:func:`apply_proprioception`)."""
+(all three axes) replaces the one seen, not its height alone (:func:`apply_proprioception`).
+v16: φC's answer also gives ``aim_m``, the aim in the world (:func:`aim_m`); all else as in v15."""
 
 
 @dataclass(frozen=True)
@@ -538,6 +539,18 @@ def aim(
         return None
     cu, cv = ee_box.center
     return [round(float(cu + u1 - u0), 2), round(float(cv + v1 - v0), 2)]
+
+
+def aim_m(
+    task: SubTask, goal_name: str, s: SceneState, p: RuleParams, nxt: SubTask | None = None
+) -> list[float] | None:
+    """The same aim in the world: where φs's offset (:func:`_offset_3d`) puts the fingertips,
+    in metres. None without 3-D."""
+    ee = s.centres.get(GRIPPER)
+    delta = None if ee is None else _offset_3d(task, nxt, goal_name, s, p)
+    if ee is None or delta is None or not np.all(np.isfinite(delta)):
+        return None
+    return [round(float(v), 4) for v in ee + delta]
 
 
 def direction(

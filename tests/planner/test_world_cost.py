@@ -74,26 +74,27 @@ def _square(img: np.ndarray, uv: tuple[float, float], half: int, rgb: tuple[int,
     img[v - half : v + half, u - half : u + half] = rgb
 
 
-def test_world_space_follows_the_fingertips_where_the_image_follows_the_hand() -> None:
+E0, BLOCK = np.array([0.45, -0.10, 0.10]), np.array([0.45, 0.05, 0.04])
+STEPS = {"A": np.array([0.0, 0.02, -0.01]), "B": np.array([0.02, 0.02, 0.0])}
+
+
+def _two_candidates() -> tuple[LocalizeResult, Any, np.ndarray, torch.Tensor, torch.Tensor]:
     """Candidate A brings the fingertips down toward the block; candidate B moves them toward
     the camera, which on the image brings the *hand's* box centre nearer the block's while the
-    fingertips end up 13 cm from it. The paper's image-space Eq. 12 prefers B, the world-space
-    form A."""
-    e0, block = np.array([0.45, -0.10, 0.10]), np.array([0.45, 0.05, 0.04])
-    steps = {"A": np.array([0.0, 0.02, -0.01]), "B": np.array([0.02, 0.02, 0.0])}
+    fingertips end up 13 cm from it. → (φC's answer, context, O_t, frames, sequences)."""
     seq = torch.zeros((2, 5, 7))
     frames = np.zeros((2, 5, 64, 64, 3), np.uint8)
     frames[:] = GREY
-    for n, d in enumerate(steps.values()):
+    for n, d in enumerate(STEPS.values()):
         seq[n, :, :3] = torch.from_numpy(np.tile(d, (5, 1)))
         for t in range(5):
-            _square(frames[n, t], _px(block), 3, RED)
-            _square(frames[n, t], _px(e0 + d * (t + 1) + HAND_M), 2, MAGENTA)
+            _square(frames[n, t], _px(BLOCK), 3, RED)
+            _square(frames[n, t], _px(E0 + d * (t + 1) + HAND_M), 2, MAGENTA)
     o_t = np.zeros((64, 64, 3), np.uint8)
     o_t[:] = GREY
-    _square(o_t, _px(block), 3, RED)
-    _square(o_t, _px(e0 + HAND_M), 2, MAGENTA)
-    (bu, bv), (hu, hv) = _px(block), _px(e0 + HAND_M)
+    _square(o_t, _px(BLOCK), 3, RED)
+    _square(o_t, _px(E0 + HAND_M), 2, MAGENTA)
+    (bu, bv), (hu, hv) = _px(BLOCK), _px(E0 + HAND_M)
     loc = LocalizeResult(
         end_effector=Box(x1=hu - 2, y1=hv - 2, x2=hu + 2, y2=hv + 2, label="gripper"),
         sub_goal=Box(x1=bu - 3, y1=bv - 3, x2=bu + 3, y2=bv + 3, label="cube"),
@@ -104,14 +105,38 @@ def test_world_space_follows_the_fingertips_where_the_image_follows_the_hand() -
         rgb=o_t,
         depth=_depth_of_planes([(top, 0.04)]),
         camera=CAMERA,
-        observation=SimpleNamespace(ee_pose=SimpleNamespace(position_m=e0.tolist())),
+        observation=SimpleNamespace(ee_pose=SimpleNamespace(position_m=E0.tolist())),
     )
-    costs = {}
-    for space in ("image", "world"):
-        planner: Any = make_planner("vlmpc", PlannerSettings(vlm_cost_space=space))
-        cost, _ = planner._vlm_cost(loc, ctx, o_t, torch.from_numpy(frames), seq, {})
-        costs[space] = cost.tolist()
-    assert costs["image"][1] < costs["image"][0]  # the paper's form: the hand's box nears it
-    assert costs["world"][0] < costs["world"][1]  # the fingertips do in A
+    return loc, ctx, o_t, torch.from_numpy(frames), seq
+
+
+def _costs(loc: LocalizeResult, **settings: Any) -> list[float]:
+    _, ctx, o_t, frames, seq = _two_candidates()
+    planner: Any = make_planner("vlmpc", PlannerSettings(**settings))
+    cost, _ = planner._vlm_cost(loc, ctx, o_t, frames, seq, {})
+    return list(cost.tolist())
+
+
+def test_world_space_follows_the_fingertips_where_the_image_follows_the_hand() -> None:
+    """The paper's image-space Eq. 12 prefers B (the hand's box nears the block), the
+    world-space form A (the fingertips do)."""
+    loc = _two_candidates()[0]
+    costs = {space: _costs(loc, vlm_cost_space=space) for space in ("image", "world")}
+    assert costs["image"][1] < costs["image"][0]
+    assert costs["world"][0] < costs["world"][1]
     # metres: Σ_τ ‖e_τ − s‖ of A's commanded path against the block's top (0.475 m)
     assert costs["world"][0] == pytest.approx(0.475, abs=0.02)
+
+
+def test_world_space_attracts_to_the_3d_aim_when_asked() -> None:
+    """φC's aim_m where B's fingertips end: ``vlm_cost_target: aim`` prefers B, Σ_τ of its
+    distances to that fixed point; without aim_m, the lifted sub-goal as before."""
+    loc = _two_candidates()[0]
+    aim = E0 + 5 * STEPS["B"]
+    aimed = loc.model_copy(update={"aim_m": aim.tolist()})
+    assert _costs(aimed, vlm_cost_target="sub_goal") == _costs(loc, vlm_cost_target="sub_goal")
+    costs = _costs(aimed, vlm_cost_target="aim")
+    assert costs[1] < costs[0]
+    path_b = E0 + np.outer(np.arange(1, 6), STEPS["B"])
+    assert costs[1] == pytest.approx(float(np.linalg.norm(path_b - aim, axis=1).sum()), abs=1e-4)
+    assert _costs(loc, vlm_cost_target="aim") == _costs(loc, vlm_cost_target="sub_goal")

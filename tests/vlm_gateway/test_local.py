@@ -621,3 +621,18 @@ def test_the_aim_point_is_where_the_direction_heads_on_the_image() -> None:
     assert aim is not None and aim[1] < s.boxes["gripper"].center[1] - 3.0  # toward +y
     assert abs(aim[0] - s.boxes["gripper"].center[0]) < 0.5
     assert rules.aim(push, "flat_block", s, p, None) is None  # no camera: no aim
+
+
+def test_the_3d_aim_is_where_the_offset_puts_the_fingertips() -> None:
+    """aim_m: the fingertips plus φs's 3-D offset — behind the block at hover height first,
+    then one push step along, low; no camera needed, no fingertips no aim."""
+    p = rules.RuleParams()
+    push = SubTask(verb="push", target="flat_block", destination="off_table")
+    s = _state(gripper=(0.5, 0.0, 0.25), flat_block=(0.5, 0.2, 0.01))
+    behind = [0.5, 0.2 - p.push_off_approach_m, 0.01 - p.deadband_m + p.hover_m]
+    assert rules.aim_m(push, "flat_block", s, p) == pytest.approx(behind, abs=1e-4)
+    s = _state(gripper=(0.5, 0.12, 0.005), flat_block=(0.5, 0.2, 0.01))  # low behind it: push
+    pushed = [0.5, 0.12 + p.push_step_m, 0.01 - p.deadband_m]
+    assert rules.aim_m(push, "flat_block", s, p) == pytest.approx(pushed, abs=1e-4)
+    del s.centres["gripper"]
+    assert rules.aim_m(push, "flat_block", s, p) is None
