@@ -279,7 +279,7 @@ class Bench:
                     rows.append(done[(task, seed)])
                     continue
                 rng = np.random.default_rng(seed)
-                # by the task's place among all six, not in --tasks: a run on some tasks scores
+                # by the task's place in the registry, not in --tasks: a run on some tasks scores
                 # the same states as one on all (paired comparisons of settings)
                 k = list(TASKS).index(task) if task in TASKS else a.tasks.index(task)
                 source = SOURCES[(j + k) % len(SOURCES)]
