@@ -101,14 +101,22 @@ eval-v6: $(STAMP)
 	$(VLMPC_RUN) --name protocol-v6 --base-port 17600 --tasks all --inputs goal
 	$(REPORT) --name protocol-v6 --against protocol-v3
 
-## Eq. 12 in world coordinates (the default since protocol-v6): vlmpc again, one task after the
-## other so that each finished cell can be kept; vlmpc-prior computes no Eq. 12, so its
-## protocol-v6 episodes (same code path, same seeds) are its cells here
+## Eq. 12 in world coordinates (the default since protocol-v7): vlmpc again on both inputs, one
+## task after the other so that each finished cell can be kept; vlmpc-prior computes no Eq. 12,
+## so its protocol-v6 episodes (same code path, same seeds) are its cells here; the ablations
+## on the tasks they had time for (language input)
 V7_TASKS := push_off_table move_to_area put_in_bowl wipe_spill push_button long_horizon
+V7_RS_TASKS := push_button push_off_table move_to_area put_in_bowl
+V7_ORACLE_TASKS := push_button push_off_table
+V7_RUN = $(BIN)/python -m services.eval run --runs-dir results --launch --name protocol-v7 \
+	--base-port 17800 --seeds test:20 --parallel 2
 eval-v7: $(STAMP)
-	for t in $(V7_TASKS); do $(BIN)/python -m services.eval run --runs-dir results --launch \
-		--name protocol-v7 --base-port 17800 --methods vlmpc --seeds test:20 --parallel 2 \
-		--inputs language --tasks $$t || exit 1; done
+	for i in language goal; do for t in $(V7_TASKS); do \
+		$(V7_RUN) --methods vlmpc --inputs $$i --tasks $$t || exit 1; done; done
+	for t in $(V7_RS_TASKS); do $(V7_RUN) --methods vlmpc-rs --inputs language --tasks $$t \
+		|| exit 1; done
+	for t in $(V7_ORACLE_TASKS); do $(V7_RUN) --methods vlmpc-oracle --inputs language \
+		--tasks $$t || exit 1; done
 	$(REPORT) --name protocol-v7 --against protocol-v6
 
 compose-check:
