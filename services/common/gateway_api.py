@@ -172,7 +172,16 @@ class LocalizeResult(Strict):
     moved: Box | None = Field(
         default=None,
         description="the object the sub-task moves to s_t (X of push X → an area, place X → Y), "
-        "where the backend gives it: the moved-object term of Eq. 12 tracks it (docs/planner.md)",
+        "or off the table, where the backend gives it: the moved-object term of Eq. 12 tracks it "
+        "(docs/planner.md)",
+    )
+    destination_m: list[float] | None = Field(
+        default=None,
+        min_length=3,
+        max_length=3,
+        description="[x, y, z] world metres: where ``moved`` must go when that is no object "
+        "of the scene (a push off the table: past the edge); the world form of the moved-object "
+        "term measures to it instead of s_t; None elsewhere",
     )
 
 

@@ -288,7 +288,7 @@ class VLMPC:
             boxes_full = [b for b, _ in named]
             cost = self._world_cost(loc, ctx, boxes_full, c, seq, sx, sy, moved is not None)
         if cost is None:
-            cost = self._image_cost(loc, c, sx, sy, moved is not None)
+            cost = self._image_cost(loc, ctx, c, sx, sy, moved is not None)
         timings["tracking_ms"] = (t1 - t0) * 1000.0
         timings["vlm_cost_ms"] = (time.perf_counter() - t1) * 1000.0
         return cost, tracked
@@ -300,7 +300,13 @@ class VLMPC:
         return target == "aim" or (target == "reach_aim" and reaching)
 
     def _image_cost(
-        self, loc: LocalizeResult, c: torch.Tensor, sx: float, sy: float, with_moved: bool
+        self,
+        loc: LocalizeResult,
+        ctx: EpisodeContext,
+        c: torch.Tensor,
+        sx: float,
+        sy: float,
+        with_moved: bool,
     ) -> torch.Tensor:
         """The paper's Eq. 12 between tracked box centres, in pixels at image_size."""
         s, size = self.settings, self.settings.image_size
@@ -312,7 +318,11 @@ class VLMPC:
         others = c[2:-1] if with_moved else c[2:]
         cost = vlm_cost(c[0], target, others.permute(1, 2, 0, 3), s.interference_weight, radius)
         if with_moved:  # where the object goes, not only the gripper (docs/planner.md)
-            cost = cost + s.w_moved * vlm_cost(c[-1], c[1])
+            dest = c[1]
+            if loc.destination_m is not None:
+                (u, v), _ = ctx.camera.scaled(sx, sy).project(np.asarray(loc.destination_m))
+                dest = torch.tensor([u, v], dtype=torch.float32).expand_as(c[1])
+            cost = cost + s.w_moved * vlm_cost(c[-1], dest)
         return cost
 
     def _world_cost(
@@ -329,7 +339,8 @@ class VLMPC:
         """Eq. 12 between world points (services/planner/world_cost.py): the fingertips'
         commanded path against the tracked objects lifted to their surface heights. None where
         the sub-goal has no valid depth on O_t (the image-space cost is used then). Where
-        ``vlm_cost_target`` aims, the attraction is to φC's world aim (``aim_m``) if given."""
+        ``vlm_cost_target`` aims, the attraction is to φC's world aim (``aim_m``) if given; the
+        moved-object term measures to φC's ``destination_m`` where it gives one."""
         s, size = self.settings, self.settings.image_size
         full = np.array([[b.x1, b.y1, b.x2, b.y2] for b in boxes[1:]])
         z = wc.surface_heights(full, ctx.depth, ctx.camera)
@@ -348,7 +359,11 @@ class VLMPC:
             target = torch.tensor(loc.aim_m, dtype=torch.float32).expand_as(lifted[0])
         cost = vlm_cost(ee, target, interference, s.interference_weight, radius_m)
         if with_moved and np.isfinite(z[-1]):
-            cost = cost + s.w_moved * vlm_cost(lifted[last], lifted[0])
+            dest = lifted[0]
+            if loc.destination_m is not None:  # no object of the scene: a point, at X's height
+                x, y, _ = loc.destination_m
+                dest = torch.tensor([x, y, float(z[-1])], dtype=torch.float32).expand_as(dest)
+            cost = cost + s.w_moved * vlm_cost(lifted[last], dest)
         return cost
 
     async def step(self, ctx: EpisodeContext) -> StepDecision:

@@ -217,6 +217,7 @@ async def _rules_localize(
     others = [c for c in scene if c not in involved]
     avoid = list(dict.fromkeys([*(a for t in subtasks for a in t.avoid), *others]))
     wanted = [GRIPPER, goal.partition(":")[0], *avoid]
+    at_m = rules.aim_m(subtasks[i], goal, state, gw.rules, nxt)
     result = LocalizeResult(
         end_effector=seen.get(GRIPPER),
         sub_goal=goal_box,
@@ -226,9 +227,10 @@ async def _rules_localize(
         subtask=subtasks[i],
         num_subtasks=len(subtasks),
         missing=[w for w in wanted if w not in seen],
-        aim=rules.aim(subtasks[i], goal, state, gw.rules, p.camera, nxt),
-        aim_m=rules.aim_m(subtasks[i], goal, state, gw.rules, nxt),
+        aim=rules.aim(at_m, state, p.camera),
+        aim_m=None if at_m is None else [round(float(v), 4) for v in at_m],
         moved=_moved(subtasks[i], seen),
+        destination_m=rules.destination_m(subtasks[i], state, gw.rules),
     )
     raw_state = {"subtask_index": i, "hints": state.hints, "behind_gripper": hidden}
     loc.raw = orjson.dumps({"located": orjson.loads(loc.raw), "state": raw_state}).decode()
@@ -236,8 +238,10 @@ async def _rules_localize(
 
 
 def _moved(task: SubTask, seen: dict[str, Box]) -> Box | None:
-    """X of ``place X → Y`` or ``push X → area``, as seen (not where the rules think it hides)."""
-    return seen.get(task.target) if rules.moves_to_destination(task) else None
+    """X of ``place X → Y``, ``push X → area`` or ``push X off the table``, as seen (not where
+    the rules think it hides)."""
+    moves = rules.moves_to_destination(task) or rules.is_push_off(task)
+    return seen.get(task.target) if moves else None
 
 
 def _match_subtask(gw: Gateway, p: Prepared, said: str) -> tuple[int, list[SubTask]]:

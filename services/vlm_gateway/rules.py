@@ -38,7 +38,7 @@ from services.common.schemas import Box
 from services.vlm_gateway.scene import GRIPPER, OFF_TABLE
 
 RULES_ID = "local-rules"
-RULES_VERSION = 16
+RULES_VERSION = 17
 """Bumped when a rule changes (the prompt id/version of answers the rules give). v9: goal
 plans where O_t looks like G (v8 refused them); every answer v8 gave is the same. v10: the
 desk tasks' pull / slide (new classes and verbs); a request with no task infers, on a tie,
@@ -57,7 +57,9 @@ still beside it (dev seeds: long_horizon's peach was released on the plate, pick
 released, … until the step limit). v14: φC's answer also gives ``moved`` (X of a place or a
 push to an area, as seen); all else as in v13. v15: the gripper's proprioceptive position
 (all three axes) replaces the one seen, not its height alone (:func:`apply_proprioception`).
-v16: φC's answer also gives ``aim_m``, the aim in the world (:func:`aim_m`); all else as in v15."""
+v16: φC's answer also gives ``aim_m``, the aim in the world (:func:`aim_m`); all else as in v15.
+v17: φC's answer also gives ``destination_m`` (:func:`destination_m`) and, for a push off the
+table, ``moved``; the aim is computed once for both its forms; all else as in v16."""
 
 
 @dataclass(frozen=True)
@@ -85,9 +87,12 @@ class RuleParams:
     table_y_m: tuple[float, float] = (-0.35, 0.35)
     """The table's side edges (world y): a push off the table goes over the nearer one."""
     corridor_m: float = 0.08
+    """An object to avoid this close (world x) to a push off the table's path blocks that side."""
     push_off_approach_m: float = 0.08
     """A push off the table starts this far behind the object's centre (clear of a wide one)."""
-    """An object to avoid this close (world x) to a push off the table's path blocks that side."""
+    off_table_m: float = 0.05
+    """Where a push off the table takes its object: this far past the edge (it tips over once
+    its centre is half its width past the edge; a margin beyond any block's half width)."""
     hidden_surface_m: float = 0.05
     """A hidden surface being wiped is taken to lie this far past the gripper (line of sight)."""
     area_inner: float = 0.5
@@ -518,39 +523,43 @@ def _come_behind(obj: np.ndarray, line: np.ndarray, ee: np.ndarray, p: RuleParam
     return delta
 
 
-def aim(
-    task: SubTask,
-    goal_name: str,
-    s: SceneState,
-    p: RuleParams,
-    camera: Camera | None,
-    nxt: SubTask | None = None,
-) -> list[float] | None:
-    """Where φs's offset (:func:`_offset_3d`) puts the gripper's box centre on the image: the
-    box centre shifted by the projected 3-D offset. None without 3-D or without the box."""
+def aim_m(
+    task: SubTask, goal_name: str, s: SceneState, p: RuleParams, nxt: SubTask | None = None
+) -> np.ndarray | None:
+    """φC's aim in the world: where φs's offset (:func:`_offset_3d`) puts the fingertips, in
+    metres. None without 3-D."""
+    ee = s.centres.get(GRIPPER)
+    delta = None if ee is None else _offset_3d(task, nxt, goal_name, s, p)
+    if ee is None or delta is None or not np.all(np.isfinite(delta)):
+        return None
+    at: np.ndarray = ee + delta
+    return at
+
+
+def aim(at_m: np.ndarray | None, s: SceneState, camera: Camera | None) -> list[float] | None:
+    """The same aim on the image: the gripper's box centre shifted by the projection of the
+    fingertips' way to ``at_m`` (:func:`aim_m`). None without it, the camera or the box."""
     ee_box, ee = s.boxes.get(GRIPPER), s.centres.get(GRIPPER)
-    if camera is None or ee_box is None or ee is None:
+    if at_m is None or camera is None or ee_box is None or ee is None:
         return None
-    delta = _offset_3d(task, nxt, goal_name, s, p)
-    if delta is None:
-        return None
-    (u0, v0), (u1, v1) = camera.project(np.stack([ee, ee + delta]))[0]
+    (u0, v0), (u1, v1) = camera.project(np.stack([ee, at_m]))[0]
     if not np.all(np.isfinite([u0, v0, u1, v1])):
         return None
     cu, cv = ee_box.center
     return [round(float(cu + u1 - u0), 2), round(float(cv + v1 - v0), 2)]
 
 
-def aim_m(
-    task: SubTask, goal_name: str, s: SceneState, p: RuleParams, nxt: SubTask | None = None
-) -> list[float] | None:
-    """The same aim in the world: where φs's offset (:func:`_offset_3d`) puts the fingertips,
-    in metres. None without 3-D."""
-    ee = s.centres.get(GRIPPER)
-    delta = None if ee is None else _offset_3d(task, nxt, goal_name, s, p)
-    if ee is None or delta is None or not np.all(np.isfinite(delta)):
+def destination_m(task: SubTask, s: SceneState, p: RuleParams) -> list[float] | None:
+    """Where a push off the table takes its object, in the world: past the edge it is pushed
+    over, at the object's height — a destination that is no object of the scene, for the
+    moved-object term of Eq. 12. None for other sub-tasks or without 3-D."""
+    obj = s.centres.get(task.target)
+    line = _off_table_line(task, s, p) if is_push_off(task) else None
+    if obj is None or line is None:
         return None
-    return [round(float(v), 4) for v in ee + delta]
+    side = float(line[1])
+    edge = p.table_y_m[side > 0]
+    return [round(float(obj[0]), 4), round(edge + side * p.off_table_m, 4), round(float(obj[2]), 4)]
 
 
 def direction(

@@ -22,7 +22,7 @@ CAMERA = Camera(
     world_T_cam=look_at(np.array([0.95, 0.0, 0.85]), np.array([0.5, 0.0, 0.03])),
 )
 HAND_M = np.array([0.0, 0.0, 0.07])  # the hand seen above its fingertips
-GREY, RED, MAGENTA = (120, 120, 120), (200, 30, 30), (230, 40, 230)
+GREY, RED, MAGENTA, YELLOW = (120, 120, 120), (200, 30, 30), (230, 40, 230), (240, 200, 30)
 
 
 def _px(point: np.ndarray) -> tuple[float, float]:
@@ -140,3 +140,61 @@ def test_world_space_attracts_to_the_3d_aim_when_asked() -> None:
     path_b = E0 + np.outer(np.arange(1, 6), STEPS["B"])
     assert costs[1] == pytest.approx(float(np.linalg.norm(path_b - aim, axis=1).sum()), abs=1e-4)
     assert _costs(loc, vlm_cost_target="aim") == _costs(loc, vlm_cost_target="sub_goal")
+
+
+def _push_candidates() -> tuple[LocalizeResult, Any, np.ndarray, torch.Tensor, torch.Tensor]:
+    """A push off the table: candidate A pushes the block 2 cm a step toward +y, the fingertips
+    6 cm behind it all along; candidate B stays put. The fingertips keep their distance to the
+    block in both, so only where the block goes tells them apart."""
+    block, e0, push = np.array([0.45, 0.20, 0.04]), np.array([0.45, 0.14, 0.04]), [0.0, 0.02, 0.0]
+    seq = torch.zeros((2, 5, 7))
+    seq[0, :, :3] = torch.tensor(push)
+    frames = np.zeros((2, 5, 64, 64, 3), np.uint8)
+    frames[:] = GREY
+    for n in range(2):
+        for t in range(5):
+            shift = seq[n, : t + 1, :3].sum(0).numpy()
+            _square(frames[n, t], _px(block + shift), 3, YELLOW)
+            _square(frames[n, t], _px(e0 + shift + HAND_M), 2, MAGENTA)
+    o_t = np.zeros((64, 64, 3), np.uint8)
+    o_t[:] = GREY
+    _square(o_t, _px(block), 3, YELLOW)
+    _square(o_t, _px(e0 + HAND_M), 2, MAGENTA)
+    (bu, bv), (hu, hv) = _px(block), _px(e0 + HAND_M)
+    flat = Box(x1=bu - 3, y1=bv - 3, x2=bu + 3, y2=bv + 3, label="flat_block")
+    loc = LocalizeResult(
+        end_effector=Box(x1=hu - 2, y1=hv - 2, x2=hu + 2, y2=hv + 2, label="gripper"),
+        sub_goal=flat, sub_goal_name="flat_block", subtask_index=0, num_subtasks=1, moved=flat,
+        destination_m=[0.45, 0.40, 0.04],
+    )  # fmt: skip
+    ctx: Any = SimpleNamespace(
+        rgb=o_t,
+        depth=_depth_of_planes([((flat.x1, flat.y1, flat.x2, flat.y2), 0.04)]),
+        camera=CAMERA,
+        observation=SimpleNamespace(ee_pose=SimpleNamespace(position_m=e0.tolist())),
+    )
+    return loc, ctx, o_t, torch.from_numpy(frames), seq
+
+
+def test_a_push_off_the_table_is_scored_by_where_the_block_goes() -> None:
+    """With φC's destination_m the moved-object term prefers the candidate that pushes, by the
+    way the block travels toward it (Σ_τ 2 cm·τ = 0.30 m in world space); without it the block
+    measured against itself adds nothing and the two candidates tie on the sub-goal term."""
+    loc, ctx, o_t, frames, seq = _push_candidates()
+
+    def costs(answer: LocalizeResult, **settings: Any) -> list[float]:
+        planner: Any = make_planner("vlmpc", PlannerSettings(**settings))
+        cost, _ = planner._vlm_cost(answer, ctx, o_t, frames, seq, {})
+        return list(cost.tolist())
+
+    plain = costs(loc, w_moved=0.0)
+    assert plain[0] == pytest.approx(plain[1], abs=0.02)
+    world = costs(loc, w_moved=1.0)
+    assert world[1] - world[0] == pytest.approx(0.30, abs=0.03)
+    undirected = loc.model_copy(update={"destination_m": None})
+    assert costs(undirected, w_moved=1.0) == pytest.approx(plain, abs=0.02)
+    image = costs(loc, w_moved=1.0, vlm_cost_space="image")
+    image_plain = costs(loc, w_moved=0.0, vlm_cost_space="image")
+    # on the image, the destination projected: the block's ~2 px a step, Σ_τ ≈ 30 px more for A
+    gain_px = (image[1] - image[0]) - (image_plain[1] - image_plain[0])
+    assert image[0] < image[1] and gain_px == pytest.approx(30.0, abs=4.0)

@@ -282,6 +282,33 @@ async def test_interference_lists_the_other_objects() -> None:
     assert [b["label"] for b in res["interference"]] == ["upright_block"]
 
 
+async def test_a_push_off_the_table_answers_the_block_and_its_way_off() -> None:
+    """φC with depth for a push off the table: ``moved`` is the block, ``destination_m`` a point
+    past a side edge of the table, abreast of the block."""
+    env = make_env("push_off_table", seed=1, image_size=(128, 128))
+    try:
+        obs = env.observe()
+        block = np.array(env.object_positions()["flat_block"])
+    finally:
+        env.close()
+    extra = {
+        "depth": obs.depth,
+        "intrinsics": obs.intrinsics,
+        "world_T_cam": obs.world_T_cam,
+        "task": "push_off_table",
+    }
+    async with gateway() as (_, client):
+        body = request(obs.rgb, "push the flat block off the table", **extra)
+        r = await client.post("/v1/localize", json=body)
+    assert r.status_code == 200, r.text
+    res = LocalizeResponse.model_validate(r.json()).result
+    p = rules.RuleParams()
+    assert res.moved is not None and res.moved.label == "flat_block"
+    assert res.destination_m is not None
+    x, y, _ = res.destination_m
+    assert abs(y) == pytest.approx(p.table_y_m[1] + p.off_table_m) and abs(x - block[0]) < 0.03
+
+
 async def test_switch_with_a_goal_image_and_no_instruction(image_b64: str) -> None:
     # G: the cube drawn inside the bowl; the plan is pick cube, place cube -> bowl
     inside = {"bowl": (80, 60, 109, 89), "cube": (88, 68, 100, 80), "gripper": (50, 20, 61, 39)}
@@ -609,7 +636,7 @@ def test_the_aim_point_is_where_the_direction_heads_on_the_image() -> None:
     push = SubTask(verb="push", target="flat_block", destination="off_table")
     s = _state(gripper=(0.5, 0.0, 0.25), flat_block=(0.5, 0.2, 0.01))
     cu, cv = s.boxes["gripper"].center
-    aim = rules.aim(push, "flat_block", s, p, cam)
+    aim = rules.aim(rules.aim_m(push, "flat_block", s, p), s, cam)
     assert aim is not None
     behind = np.array([0.5, 0.2 - p.push_off_approach_m, 0.01 - p.deadband_m + p.hover_m])
     (u0, v0), (u1, v1) = cam.project(np.stack([np.array([0.5, 0.0, 0.25]), behind]))[0]
@@ -617,10 +644,10 @@ def test_the_aim_point_is_where_the_direction_heads_on_the_image() -> None:
     _, block_v = cam.project(np.array([0.5, 0.2, 0.01]))[0]
     assert abs(aim[1] - (cv + block_v - v0)) > 3.0  # short of the block's centre, behind it
     s = _state(gripper=(0.5, 0.12, 0.005), flat_block=(0.5, 0.2, 0.01))  # low behind it: push
-    aim = rules.aim(push, "flat_block", s, p, cam)
+    aim = rules.aim(rules.aim_m(push, "flat_block", s, p), s, cam)
     assert aim is not None and aim[1] < s.boxes["gripper"].center[1] - 3.0  # toward +y
     assert abs(aim[0] - s.boxes["gripper"].center[0]) < 0.5
-    assert rules.aim(push, "flat_block", s, p, None) is None  # no camera: no aim
+    assert rules.aim(rules.aim_m(push, "flat_block", s, p), s, None) is None  # no camera: none
 
 
 def test_the_3d_aim_is_where_the_offset_puts_the_fingertips() -> None:
@@ -636,3 +663,23 @@ def test_the_3d_aim_is_where_the_offset_puts_the_fingertips() -> None:
     assert rules.aim_m(push, "flat_block", s, p) == pytest.approx(pushed, abs=1e-4)
     del s.centres["gripper"]
     assert rules.aim_m(push, "flat_block", s, p) is None
+
+
+def test_a_push_off_the_table_goes_past_the_nearer_free_edge() -> None:
+    """destination_m: the block's way off the table ends off_table_m past the edge it is pushed
+    over — the nearer side, the other one where an object to avoid stands in the corridor; no
+    destination point for a push to an object of the scene or without the block's 3-D centre."""
+    p = rules.RuleParams()
+    push = SubTask(verb="push", target="flat_block", destination="off_table")
+    s = _state(gripper=(0.5, 0.0, 0.25), flat_block=(0.5, 0.2, 0.01), vase=(0.52, 0.3, 0.05))
+    past = p.table_y_m[1] + p.off_table_m
+    assert rules.destination_m(push, s, p) == pytest.approx([0.5, past, 0.01])
+    s.centres["flat_block"] = np.array([0.45, -0.1, 0.01])
+    assert rules.destination_m(push, s, p) == pytest.approx([0.45, -past, 0.01])
+    guarded = push.model_copy(update={"avoid": ["vase"]})
+    s.centres["flat_block"] = np.array([0.5, 0.2, 0.01])
+    assert rules.destination_m(guarded, s, p) == pytest.approx([0.5, -past, 0.01])
+    to_area = SubTask(verb="push", target="flat_block", destination="vase")
+    assert rules.destination_m(to_area, s, p) is None
+    del s.centres["flat_block"]
+    assert rules.destination_m(push, s, p) is None
