@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 
@@ -233,19 +235,24 @@ def test_a_pick_target_hidden_under_the_gripper_is_grasped_from_above() -> None:
     assert (d.dx, d.dy, d.dz, d.g) == (0, 0, 0, 1)  # at grasp height: close
 
 
-async def test_localize_and_direction_on_a_sim_scene_with_depth() -> None:
-    env = make_env("put_in_bowl", seed=3, image_size=(128, 128))
+def _sim_scene(task: str, seed: int) -> tuple[Any, dict[str, Any], dict[str, Any]]:
+    """A sim scene's observation, its objects' positions, and the depth fields of a request."""
+    env = make_env(task, seed=seed, image_size=(128, 128))
     try:
-        obs = env.observe()
-        positions = env.object_positions()
+        obs, positions = env.observe(), env.object_positions()
     finally:
         env.close()
     extra = {
         "depth": obs.depth,
         "intrinsics": obs.intrinsics,
         "world_T_cam": obs.world_T_cam,
-        "task": "put_in_bowl",
+        "task": task,
     }
+    return obs, positions, extra
+
+
+async def test_localize_and_direction_on_a_sim_scene_with_depth() -> None:
+    obs, positions, extra = _sim_scene("put_in_bowl", 3)
     async with gateway() as (_, client):
         r = await client.post("/v1/localize", json=request(obs.rgb, **extra))
         assert r.status_code == 200, r.text
@@ -285,18 +292,8 @@ async def test_interference_lists_the_other_objects() -> None:
 async def test_a_push_off_the_table_answers_the_block_and_its_way_off() -> None:
     """φC with depth for a push off the table: ``moved`` is the block, ``destination_m`` a point
     past a side edge of the table, abreast of the block."""
-    env = make_env("push_off_table", seed=1, image_size=(128, 128))
-    try:
-        obs = env.observe()
-        block = np.array(env.object_positions()["flat_block"])
-    finally:
-        env.close()
-    extra = {
-        "depth": obs.depth,
-        "intrinsics": obs.intrinsics,
-        "world_T_cam": obs.world_T_cam,
-        "task": "push_off_table",
-    }
+    obs, positions, extra = _sim_scene("push_off_table", 1)
+    block = np.array(positions["flat_block"])
     async with gateway() as (_, client):
         body = request(obs.rgb, "push the flat block off the table", **extra)
         r = await client.post("/v1/localize", json=body)
