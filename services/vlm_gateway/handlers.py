@@ -228,13 +228,18 @@ async def _rules_localize(
         num_subtasks=len(subtasks),
         missing=[w for w in wanted if w not in seen],
         aim=rules.aim(at_m, state, p.camera),
-        aim_m=None if at_m is None else [round(float(v), 4) for v in at_m],
+        aim_m=_metres(at_m),
         moved=_moved(subtasks[i], seen),
-        destination_m=rules.destination_m(subtasks[i], state, gw.rules),
+        destination_m=_metres(rules.destination_m(subtasks[i], state, gw.rules)),
     )
     raw_state = {"subtask_index": i, "hints": state.hints, "behind_gripper": hidden}
     loc.raw = orjson.dumps({"located": orjson.loads(loc.raw), "state": raw_state}).decode()
     return result, loc, state
+
+
+def _metres(point: np.ndarray | None) -> list[float] | None:
+    """A world point as the wire carries it: metres to 0.1 mm."""
+    return None if point is None else [round(float(v), 4) for v in point]
 
 
 def _moved(task: SubTask, seen: dict[str, Box]) -> Box | None:

@@ -532,8 +532,7 @@ def aim_m(
     delta = None if ee is None else _offset_3d(task, nxt, goal_name, s, p)
     if ee is None or delta is None or not np.all(np.isfinite(delta)):
         return None
-    at: np.ndarray = ee + delta
-    return at
+    return np.asarray(ee + delta, dtype=np.float64)
 
 
 def aim(at_m: np.ndarray | None, s: SceneState, camera: Camera | None) -> list[float] | None:
@@ -549,7 +548,7 @@ def aim(at_m: np.ndarray | None, s: SceneState, camera: Camera | None) -> list[f
     return [round(float(cu + u1 - u0), 2), round(float(cv + v1 - v0), 2)]
 
 
-def destination_m(task: SubTask, s: SceneState, p: RuleParams) -> list[float] | None:
+def destination_m(task: SubTask, s: SceneState, p: RuleParams) -> np.ndarray | None:
     """Where a push off the table takes its object, in the world: past the edge it is pushed
     over, at the object's height — a destination that is no object of the scene, for the
     moved-object term of Eq. 12. None for other sub-tasks or without 3-D."""
@@ -558,8 +557,7 @@ def destination_m(task: SubTask, s: SceneState, p: RuleParams) -> list[float] | 
     if obj is None or line is None:
         return None
     side = float(line[1])
-    edge = p.table_y_m[side > 0]
-    return [round(float(obj[0]), 4), round(edge + side * p.off_table_m, 4), round(float(obj[2]), 4)]
+    return np.array([obj[0], p.table_y_m[side > 0] + side * p.off_table_m, obj[2]], np.float64)
 
 
 def direction(
