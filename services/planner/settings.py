@@ -132,6 +132,19 @@ class PlannerSettings(ServiceSettings):
         description="weight of a moved-object term in Eq. 12: Σ_τ ‖c(X_τ) − c(s_τ)‖ for the "
         "object φC says the sub-task moves (a push to an area, a place); 0: the paper's Eq. 12",
     )
+    w_wipe: float = Field(
+        default=0.0,
+        ge=0,
+        description="weight of a mess term in wipe sub-tasks: Σ_τ (fraction of the sub-goal's "
+        "colour left in its box on the predicted frame) × its extent "
+        "(services/planner/mess_cost.py); 0: the paper's Eq. 12",
+    )
+    mess_fixed: bool = Field(
+        default=False,
+        description="in wipe sub-tasks, measure Eq. 12 to the sub-goal's centre on O_t instead "
+        "of its tracked centre: a spill is wiped, not moved, and the tracked centre drifts to "
+        "what is left of it, away from the towel that wipes it",
+    )
     interference_weight: float = Field(default=1.0, ge=0, description="Eq. 12 second term")
     interference_radius_px: float = Field(
         default=12.0, gt=0, description="Eq. 12: distance to interference counted up to this"

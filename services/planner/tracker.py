@@ -78,7 +78,7 @@ _BIN_CENTRES = torch.stack([(_q >> (2 * _BITS)) & 31, (_q >> _BITS) & 31, _q & 3
 ) * (1 << (8 - _BITS)) + (1 << (7 - _BITS))
 
 
-def _backproject(pixels: torch.Tensor, rgb: torch.Tensor) -> torch.Tensor:
+def colour_mass(pixels: torch.Tensor, rgb: torch.Tensor) -> torch.Tensor:
     """uint8 [..., 3] → [..., K] colour weights through a per-call look-up table (5× faster)."""
     lut = _closeness(_BIN_CENTRES, rgb)  # [32768, K]
     q = (pixels >> (8 - _BITS)).to(torch.int32)
@@ -110,7 +110,7 @@ def track_colour(
     uv = torch.stack([uu.reshape(-1), vv.reshape(-1)], dim=1)  # [HW, 2]
     # centroid of the colour inside each box on O_t (the reference the shifts are measured from)
     inbox = (uv[:, None, :] >= b[None, :, :2] - 1) & (uv[:, None, :] <= b[None, :, 2:] + 1)
-    m0 = _backproject(first.reshape(-1, 3), rgb) * inbox.all(dim=-1)  # [HW, K]
+    m0 = colour_mass(first.reshape(-1, 3), rgb) * inbox.all(dim=-1)  # [HW, K]
     mass0 = m0.sum(dim=0)  # [K]
     c0 = (m0.T @ uv) / mass0.clamp(min=1e-6)[:, None]  # [K, 2]
     # search discs [T, HW, K]: motion bound + the object's own half extent
@@ -118,7 +118,7 @@ def track_colour(
     radius = cfg.window_px + cfg.max_px_per_step * torch.arange(1, t + 1, dtype=torch.float32)
     dist = torch.cdist(uv, c0)  # [HW, K]
     disc = dist[None] <= (radius[:, None] + half[None, :])[:, None, :]
-    m = _backproject(frames.reshape(n, t, hs * ws, 3), rgb).mul_(disc)  # [N, T, HW, K]
+    m = colour_mass(frames.reshape(n, t, hs * ws, 3), rgb).mul_(disc)  # [N, T, HW, K]
     mass = m.sum(dim=2)  # [N, T, K]
     c = (m.transpose(2, 3) @ uv) / mass.clamp(min=1e-6)[..., None]  # [N, T, K, 2]
     ok = (mass >= MIN_MASS_FRACTION * mass0) & (mass0 > 1e-3)
@@ -176,7 +176,7 @@ def track_ncc(
     known = [(i, c) for i, c in enumerate(colours) if c is not None and cfg.colour_weight > 0]
     colour_int = {}
     if known:
-        back = _backproject(frames.reshape(n * t, h, w, 3), torch.tensor([c for _, c in known]))
+        back = colour_mass(frames.reshape(n * t, h, w, 3), torch.tensor([c for _, c in known]))
         colour_int = {i: _integral(back[..., j]) for j, (i, _) in enumerate(known)}
     out = boxes.to(torch.float32)[:, None, None, :].expand(k, n, t, 4).clone()
     radius = cfg.window_px + cfg.max_px_per_step * torch.arange(1, t + 1, dtype=torch.float32)

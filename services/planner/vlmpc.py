@@ -29,6 +29,7 @@ from services.common.gateway_api import (
 )
 from services.common.schemas import Box
 from services.planner import conditional_sampling as cs
+from services.planner import mess_cost
 from services.planner import world_cost as wc
 from services.planner.base import EpisodeContext, StepDecision, register_planner
 from services.planner.decision import decision_record
@@ -37,7 +38,7 @@ from services.planner.pixel_cost import pixel_cost
 from services.planner.selection import select
 from services.planner.settings import PlannerSettings
 from services.planner.switcher import switch_costs
-from services.planner.tracker import TrackerConfig, centres, track_boxes
+from services.planner.tracker import TrackerConfig, box_colours, centres, track_boxes
 from services.planner.vlm_cost import vlm_cost
 
 VOCABULARY = Path(__file__).resolve().parents[1] / "common" / "vocabulary.json"
@@ -283,15 +284,40 @@ class VLMPC:
         tracked = track_boxes(torch.from_numpy(o_t), frames, boxes, colours, cfg)
         t1 = time.perf_counter()
         c = centres(tracked)  # [K, N, T, 2]: e, s, then the interference objects
-        cost = None
-        if s.vlm_cost_space == "world":
+        wiping = loc.subtask is not None and loc.subtask.verb == "wipe"
+        if wiping and s.mess_fixed:  # the spill where O_t shows it (settings.mess_fixed)
+            c[1] = centres(boxes[1]).expand_as(c[1])
+        cost, world = None, s.vlm_cost_space == "world"
+        if world:
             boxes_full = [b for b, _ in named]
             cost = self._world_cost(loc, ctx, boxes_full, c, seq, sx, sy, moved is not None)
         if cost is None:
-            cost = self._image_cost(loc, ctx, c, sx, sy, moved is not None)
+            cost, world = self._image_cost(loc, ctx, c, sx, sy, moved is not None), False
+        if wiping and s.w_wipe > 0:
+            first = torch.from_numpy(o_t)  # the vocabulary's colour, else the box's median
+            colour = tuple(box_colours(first, boxes[1:2], colours[1:2])[0].tolist())
+            left = mess_cost.remaining(first, frames, boxes[1], colour)
+            extent = self._extent(loc.sub_goal, ctx, boxes[1], sx, sy, world)
+            cost = cost + s.w_wipe * mess_cost.wipe_cost(left, extent)
         timings["tracking_ms"] = (t1 - t0) * 1000.0
         timings["vlm_cost_ms"] = (time.perf_counter() - t1) * 1000.0
         return cost, tracked
+
+    @staticmethod
+    def _extent(
+        box: Box, ctx: EpisodeContext, scaled: torch.Tensor, sx: float, sy: float, world: bool
+    ) -> float:
+        """A box's diagonal in the units of Eq. 12: pixels at image_size, or metres at its
+        surface on O_t in world space."""
+        x1, y1, x2, y2 = scaled.tolist()
+        diag = float(np.hypot(x2 - x1, y2 - y1))
+        if not world:
+            return diag
+        z = wc.surface_heights(np.array([[box.x1, box.y1, box.x2, box.y2]]), ctx.depth, ctx.camera)
+        cam = ctx.camera.scaled(sx, sy)
+        centre = torch.tensor([(x1 + x2) / 2, (y1 + y2) / 2])
+        at = wc.lift(cam, centre, torch.tensor(float(z[0]))).numpy()
+        return diag * wc.metres_per_pixel(cam, at)
 
     def _aiming(self, loc: LocalizeResult) -> bool:
         """Whether Eq. 12 attracts to φC's aim (``vlm_cost_target``) instead of s_t."""
