@@ -136,7 +136,8 @@ class Bench:
         """Run ``source`` from the seed's reset for a random number of steps (unsolved)."""
         expert_len = self.expert_length(task, seed)
         cap = min(expert_len, self.args.planner_steps) if source == "planner" else expert_len
-        k = int(rng.integers(0, max(cap, 1)))
+        # --from-fraction: the later part of a rollout only (a wipe is the last third of one)
+        k = int(rng.integers(int(self.args.from_fraction * cap), max(cap, 1)))
         env = make_env(task, seed)
         st = State(env, source, 0, History.initial(env.render()[0]), {})
         expert, view = Expert(env), self.task_view(env)
@@ -282,7 +283,7 @@ class Bench:
                 # by the task's place in the registry, not in --tasks: a run on some tasks scores
                 # the same states as one on all (paired comparisons of settings)
                 k = list(TASKS).index(task) if task in TASKS else a.tasks.index(task)
-                source = SOURCES[(j + k) % len(SOURCES)]
+                source = a.sources[(j + k) % len(a.sources)]
                 t0 = time.perf_counter()
                 st = await self.reach(task, seed, source, rng)
                 try:
@@ -303,7 +304,7 @@ class Bench:
                           f"{row['regret_mean_candidate_m'] * 1000:.1f} mm ({row['wall_s']} s)",
                           flush=True)  # fmt: skip
         summary = {t: summarise([r for r in rows if r["task"] == t]) for t in a.tasks}
-        by_source = {s: summarise([r for r in rows if r["source"] == s]) for s in SOURCES}
+        by_source = {s: summarise([r for r in rows if r["source"] == s]) for s in a.sources}
         by_source = {k: v for k, v in by_source.items() if v["states"]}
         by_source["all"] = summarise(rows)  # every state pooled: the look-ahead's overall gain
         return {"config": self.config(), "summary": summary, "by_source": by_source,
@@ -315,7 +316,9 @@ class Bench:
                 "seed_offset": a.seed_offset, "planner_steps": a.planner_steps,
                 "weights": self.rec.engine.weights.name, "sha256": self.rec.engine.sha256[:12],
                 "progress_m": "services.sim.progress.distance_to_go_m, before - after",
-                "params": a.param, "selections": a.selections, "dump": a.dump}  # fmt: skip
+                "params": a.param, "selections": a.selections, "dump": a.dump,
+                **({"sources": a.sources} if a.sources != list(SOURCES) else {}),
+                **({"from_fraction": a.from_fraction} if a.from_fraction else {})}  # fmt: skip
 
 
 async def bench(args: argparse.Namespace) -> dict[str, Any]:
@@ -376,10 +379,23 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="keep the states an interrupted "
         "run with the same settings wrote to <out>.partial.jsonl",
     )
+    ap.add_argument(
+        "--sources", default=",".join(SOURCES),
+        help=f"comma-separated state sources, taken in turn ({', '.join(SOURCES)})",
+    )  # fmt: skip
+    ap.add_argument(
+        "--from-fraction", type=float, default=0.0, metavar="F",
+        help="states from the rollouts' later part only: a random step in [F·length, length)",
+    )  # fmt: skip
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
     args.tasks = args.tasks.split(",")
     args.selections = args.selections.split(",") if args.selections else []
+    args.sources = args.sources.split(",")
+    if unknown := sorted(set(args.sources) - set(SOURCES)):
+        ap.error(f"unknown sources: {', '.join(unknown)}")
+    if not 0.0 <= args.from_fraction < 1.0:
+        ap.error("--from-fraction must be in [0, 1)")
     for spec in args.selections:
         try:
             parse_spec(spec)

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench.decision_bench import SELECTIONS, main
+from bench.decision_bench import SELECTIONS, Bench, main
 from bench.decision_metrics import (
     mean_ci95,
     rank_agreement,
@@ -136,3 +136,20 @@ def test_a_resumed_run_keeps_the_states_already_scored(tmp_path: Path) -> None:
     other = {**line, "config": {**first["config"], "N": 99}}  # another run's line is not reused
     (tmp_path / "decision.json.partial.jsonl").write_text(json.dumps(other) + "\n")
     assert main([*args, "--resume"])["states"][0]["wall_s"] >= 0
+
+
+def test_states_can_come_from_chosen_sources_and_late_in_the_rollout(tmp_path: Path) -> None:
+    """--sources and --from-fraction: an expert state from the rollout's last 40 % (a wipe,
+    not the reach to the towel); both are part of the run's config, so resumes keep them apart."""
+    out = tmp_path / "late.json"
+    args = ["--quick", "--quiet", "--tasks", "wipe_spill", "--sources", "expert"]
+    result = main([*args, "--from-fraction", "0.6", "--out", str(out)])
+    (state,) = result["states"]
+    assert state["source"] == "expert"
+    assert state["step"] >= int(0.6 * Bench.expert_length("wipe_spill", state["seed"]))
+    assert result["config"]["sources"] == ["expert"] and result["config"]["from_fraction"] == 0.6
+    assert set(result["by_source"]) == {"expert", "all"}
+    with pytest.raises(SystemExit):
+        main([*args, "--from-fraction", "1.0"])
+    with pytest.raises(SystemExit):
+        main(["--quick", "--sources", "human"])
