@@ -5,8 +5,10 @@
 Per task and frame source: the mean per-state change (OTHER − BASE) of the total cost's
 Spearman ρ and of the chosen candidate's regret, with seeded bootstrap 95 % intervals
 (bench/decision_metrics.py), and how many states the pick got better or worse on. States are
-paired by (task, seed); a state without a cost in either run counts for regret only. Runs of
-different states (another --seed-offset, --sources or --from-fraction) share no pairs.
+paired by (task, seed). A state where either run had no cost to rank by (φC lost the gripper
+or the sub-goal: μ_t executed) is left out; one where the ranks are undefined (a constant cost)
+counts for regret only. Runs of different states (another --seed-offset, --sources or
+--from-fraction) share no pairs.
 """
 
 from __future__ import annotations
@@ -34,7 +36,8 @@ def paired(
     """task → frames → {n, n_spearman, d_spearman(_ci95), d_regret_m, d_regret_ci95, better,
     worse}: OTHER − BASE per state, means and intervals over the states."""
     keys = [k for k in sorted(base.keys() & other.keys())
-            if sub_goal is None or other[k].get("sub_goal") == sub_goal]  # fmt: skip
+            if (sub_goal is None or other[k].get("sub_goal") == sub_goal)
+            and all("total" in run[k][fr] for run in (base, other) for fr in FRAMES)]  # fmt: skip
     out: dict[str, dict[str, dict[str, Any]]] = {}
     for task in sorted({k[0] for k in keys}):
         ks = [k for k in keys if k[0] == task]

@@ -30,6 +30,10 @@ def test_changes_are_paired_per_state_and_filtered_by_sub_goal(tmp_path: Path) -
                                        _state(501, "towel", 0.4, 0.020),
                                        _state(502, "spill", 0.1, 0.020),
                                        _state(503, "spill", 0.9, 0.000)])  # fmt: skip
+    no_cost = {**_state(504, "spill", None, 0.0), "model": {"pixel": {}}, "oracle": {"pixel": {}}}
+    for path in (base, other):  # μ_t executed, nothing ranked: not a pair
+        run = json.loads(path.read_text())
+        path.write_text(json.dumps({"states": [*run["states"], no_cost]}))
     cell = main([str(base), str(other)])["wipe_spill"]["oracle"]
     assert cell["n"] == 3 and cell["n_spearman"] == 2  # 503 is not in both; 502 has no ρ in A
     assert cell["d_spearman"] == pytest.approx((0.3 - 0.1) / 2)
