@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -14,7 +13,14 @@ from services.common.schemas import Box
 from services.planner import mess_cost
 from services.planner.base import make_planner
 from services.planner.settings import PlannerSettings
-from tests.planner.test_world_cost import CAMERA, GREY, HAND_M, MAGENTA, _depth_of_planes, _px
+from tests.planner.test_world_cost import (
+    GREY,
+    HAND_M,
+    MAGENTA,
+    _context,
+    _depth_of_planes,
+    _px,
+)
 
 CYAN = (30, 200, 210)  # the vocabulary's spill
 SPILL_M = np.array([0.50, 0.0, 0.0])
@@ -88,12 +94,7 @@ def _wipe_candidates(
         sub_goal=spill, sub_goal_name="spill", subtask_index=1, num_subtasks=2,
         subtask=SubTask(verb=verb, target="towel", destination="spill"),
     )  # fmt: skip
-    ctx: Any = SimpleNamespace(
-        rgb=o_t,
-        depth=_depth_of_planes([(box, 0.001)]),
-        camera=CAMERA,
-        observation=SimpleNamespace(ee_pose=SimpleNamespace(position_m=e0.tolist())),
-    )
+    ctx = _context(o_t, _depth_of_planes([(box, 0.001)]), e0)
     return loc, ctx, o_t, torch.from_numpy(frames), seq
 
 

@@ -41,6 +41,14 @@ def _depth_of_planes(boxes: list[tuple[tuple[float, float, float, float], float]
     return CAMERA.project(points)[1].astype(np.float32)
 
 
+def _context(o_t: np.ndarray, depth: np.ndarray, ee_m: np.ndarray) -> Any:
+    """What ``_vlm_cost`` reads of an episode: O_t, its depth, the camera, the fingertips."""
+    return SimpleNamespace(
+        rgb=o_t, depth=depth, camera=CAMERA,
+        observation=SimpleNamespace(ee_pose=SimpleNamespace(position_m=list(ee_m))),
+    )  # fmt: skip
+
+
 def test_lift_puts_a_pixel_back_on_the_world_point_it_came_from() -> None:
     rng = np.random.default_rng(0)
     points = np.column_stack(
@@ -101,12 +109,7 @@ def _two_candidates() -> tuple[LocalizeResult, Any, np.ndarray, torch.Tensor, to
         sub_goal_name="cube", subtask_index=0, num_subtasks=1,
     )  # fmt: skip
     top = (bu - 3, bv - 3, bu + 3, bv + 3)
-    ctx: Any = SimpleNamespace(
-        rgb=o_t,
-        depth=_depth_of_planes([(top, 0.04)]),
-        camera=CAMERA,
-        observation=SimpleNamespace(ee_pose=SimpleNamespace(position_m=E0.tolist())),
-    )
+    ctx = _context(o_t, _depth_of_planes([(top, 0.04)]), E0)
     return loc, ctx, o_t, torch.from_numpy(frames), seq
 
 
@@ -167,12 +170,7 @@ def _push_candidates() -> tuple[LocalizeResult, Any, np.ndarray, torch.Tensor, t
         sub_goal=flat, sub_goal_name="flat_block", subtask_index=0, num_subtasks=1, moved=flat,
         destination_m=[0.45, 0.40, 0.04],
     )  # fmt: skip
-    ctx: Any = SimpleNamespace(
-        rgb=o_t,
-        depth=_depth_of_planes([((flat.x1, flat.y1, flat.x2, flat.y2), 0.04)]),
-        camera=CAMERA,
-        observation=SimpleNamespace(ee_pose=SimpleNamespace(position_m=e0.tolist())),
-    )
+    ctx = _context(o_t, _depth_of_planes([((flat.x1, flat.y1, flat.x2, flat.y2), 0.04)]), e0)
     return loc, ctx, o_t, torch.from_numpy(frames), seq
 
 
