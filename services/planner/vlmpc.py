@@ -297,19 +297,17 @@ class VLMPC:
             first = torch.from_numpy(o_t)  # the vocabulary's colour, else the box's median
             colour = tuple(box_colours(first, boxes[1:2], colours[1:2])[0].tolist())
             left = mess_cost.remaining(first, frames, boxes[1], colour)
-            extent = self._extent(loc.sub_goal, ctx, boxes[1], sx, sy, world)
+            extent = self._extent(loc.sub_goal, ctx, sx, sy, world)
             cost = cost + s.w_wipe * mess_cost.wipe_cost(left, extent)
         timings["tracking_ms"] = (t1 - t0) * 1000.0
         timings["vlm_cost_ms"] = (time.perf_counter() - t1) * 1000.0
         return cost, tracked
 
     @staticmethod
-    def _extent(
-        box: Box, ctx: EpisodeContext, scaled: torch.Tensor, sx: float, sy: float, world: bool
-    ) -> float:
+    def _extent(box: Box, ctx: EpisodeContext, sx: float, sy: float, world: bool) -> float:
         """A box's diagonal in the units of Eq. 12: pixels at image_size, or metres at its
         surface on O_t in world space."""
-        x1, y1, x2, y2 = scaled.tolist()
+        x1, y1, x2, y2 = scale_box(box, sx, sy)
         diag = float(np.hypot(x2 - x1, y2 - y1))
         if not world:
             return diag
