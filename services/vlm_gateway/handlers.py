@@ -162,8 +162,11 @@ async def _scene_state(
                 state.centres[cls] = c
                 if cls in surfaces:
                     state.points[cls] = pts
-                if gw.vocab.classes[cls].shape == "sphere":
-                    state.tops[cls] = float(np.percentile(pts[:, 2], 90))
+                tops = {"sphere": state.tops, "flat": state.flat_tops}.get(
+                    gw.vocab.classes[cls].shape
+                )
+                if tops is not None:
+                    tops[cls] = float(np.percentile(pts[:, 2], 90))
     rules.apply_proprioception(state)
     return state, loc
 

@@ -14,7 +14,10 @@ Inputs are boxes found in the image (by any locator) and, when depth and camera 
   and the sub-goal agree, and the pixel distance over a 64×64 prediction cannot see the last
   centimetres of a press or a grasp on its own (pixel cost alone pressed 1 of 2 buttons that the
   mix pressed); 0 without a goal image or while intermediate sub-goals remain (the pixel cost
-  would pull the end effector straight to the final state); 1 for a goal image alone.
+  would pull the end effector straight to the final state); 0 in a wipe, even the last: the goal
+  image shows the spill gone and the towel where the wipe ended, and the predicted spill fades
+  under candidates that do not wipe it, so the pixel distance ranks wipes below chance
+  (docs/planner.md); 1 for a goal image alone.
 * Direction (Eq. 1): sign of the offset from the end effector to where it should go next, per
   world axis (3-D when depth and camera are given, else through the camera's projected axes),
   with a dead band. Picks and presses travel at hover height until within ``grasp_m`` of the
@@ -38,7 +41,7 @@ from services.common.schemas import Box
 from services.vlm_gateway.scene import GRIPPER, OFF_TABLE
 
 RULES_ID = "local-rules"
-RULES_VERSION = 17
+RULES_VERSION = 18
 """Bumped when a rule changes (the prompt id/version of answers the rules give). v9: goal
 plans where O_t looks like G (v8 refused them); every answer v8 gave is the same. v10: the
 desk tasks' pull / slide (new classes and verbs); a request with no task infers, on a tie,
@@ -59,7 +62,10 @@ push to an area, as seen); all else as in v13. v15: the gripper's proprioceptive
 (all three axes) replaces the one seen, not its height alone (:func:`apply_proprioception`).
 v16: φC's answer also gives ``aim_m``, the aim in the world (:func:`aim_m`); all else as in v15.
 v17: φC's answer also gives ``destination_m`` (:func:`destination_m`) and, for a push off the
-table, ``moved``; the aim is computed once for both its forms; all else as in v16."""
+table, ``moved``; the aim is computed once for both its forms; all else as in v16. v18: φD
+answers w_D = 0 in a wipe sub-task with a goal image (was 0.5 when it is the last); a pick of
+a flat object (the towel) aims at half its top's height, not its top surface
+(:func:`grasp_z`); all else as in v17."""
 
 
 @dataclass(frozen=True)
@@ -131,6 +137,8 @@ class SceneState:
     """World points (K×3) of the visible part of surfaces being wiped."""
     tops: dict[str, float] = field(default_factory=dict)
     """Height of the highest visible points of round objects (a sphere's top)."""
+    flat_tops: dict[str, float] = field(default_factory=dict)
+    """The same for flat objects (a towel's top surface)."""
 
 
 REGION_FRACTIONS: dict[str, tuple[float, float, float, float]] = {
@@ -315,6 +323,8 @@ def switch_weight(subtasks: list[SubTask], index: int, has_goal: bool) -> tuple[
     avoid = {a for t in subtasks for a in t.avoid}
     if not subtasks:
         return 1.0, "a goal image and no instruction: the goal image says it all"
+    if subtasks[index].verb == "wipe":
+        return 0.0, "a wipe: the goal image shows where it ends, not how the sweep gets there"
     if len(goals) == 1 or index == len(subtasks) - 1:
         why = " and interference to avoid" if avoid else ""
         return 0.5, f"last sub-goal{why}: goal image and sub-goal agree, both costs"
@@ -386,7 +396,12 @@ def nearest_patch(points: np.ndarray, at: np.ndarray, radius_m: float) -> np.nda
 def grasp_z(goal_name: str, goal: np.ndarray, s: SceneState, p: RuleParams) -> float:
     """Height a pick aims the fingertips at: the target's centre; for a round target resting
     on the table, below its equator (half its top's height; the camera sees only its upper
-    half, whose centre lies ~1.5 cm above the equator of a 5 cm sphere)."""
+    half, whose centre lies ~1.5 cm above the equator of a 5 cm sphere); for a flat one, half
+    its top's height (its seen centre is its top surface: fingers closed within the dead band
+    above that hold a 2 cm towel by its upper edge, and it slips out while it is dragged)."""
+    flat = s.flat_tops.get(goal_name)
+    if flat is not None and flat <= p.table_z_m + p.hover_m:
+        return (flat + p.table_z_m) / 2
     top = s.tops.get(goal_name)
     if top is None or top > p.table_z_m + p.hover_m:  # not round, or held up in the air
         return float(goal[2])

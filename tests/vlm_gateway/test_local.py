@@ -190,6 +190,15 @@ def test_switch_weights() -> None:
     assert rules.switch_weight(pick_place, 0, has_goal=True)[0] == 0.0
     assert rules.switch_weight(pick_place, 1, has_goal=True)[0] == 0.5
     assert rules.switch_weight(push_off, 0, has_goal=True)[0] == 0.5
+    # a wipe, the last sub-task too, is scored by the VLM cost alone (v18)
+    wipe = [
+        SubTask(verb="pick", target="towel"),
+        SubTask(verb="wipe", target="towel", destination="spill"),
+    ]
+    assert rules.switch_weight(wipe, 0, has_goal=True)[0] == 0.0
+    w, why = rules.switch_weight(wipe, 1, has_goal=True)
+    assert w == 0.0 and "wipe" in why
+    assert rules.switch_weight(wipe[1:], 0, has_goal=True)[0] == 0.0
 
 
 def test_direction_points_from_the_end_effector_to_the_sub_goal_in_3d() -> None:
@@ -371,6 +380,23 @@ def test_a_flat_target_is_grasped_with_the_fingertips_seen_above_it() -> None:
     assert rules.direction(pick, "towel", s, p, None).g == 1
     s = _state(gripper=(0.6, -0.1, 0.038), cube=(0.6, -0.1, 0.003 + p.flat_m))
     assert rules.direction(SubTask(verb="pick", target="cube"), "cube", s, p, None).g == 0
+
+
+def test_a_flat_target_seen_by_its_top_is_grasped_at_half_its_height() -> None:
+    p = rules.RuleParams()
+    pick = SubTask(verb="pick", target="towel")
+    # the towel's seen centre is its top surface (1.8 cm): fingertips 1.1 cm above it, within
+    # the dead band, would close on its upper edge; they go on down to half its height first
+    s = _state(gripper=(0.6, -0.1, 0.029), towel=(0.6, -0.1, 0.018))
+    s.flat_tops["towel"] = 0.02
+    d = rules.direction(pick, "towel", s, p, None)
+    assert (d.dz, d.g) == (-1, 0)
+    s.centres["gripper"] = np.array([0.6, -0.1, 0.012])
+    d = rules.direction(pick, "towel", s, p, None)
+    assert (d.dz, d.g) == (0, 1)
+    # without a top (no depth for it) the seen centre is the aim, as before
+    s = _state(gripper=(0.6, -0.1, 0.029), towel=(0.6, -0.1, 0.018))
+    assert rules.direction(pick, "towel", s, p, None).g == 1
 
 
 def test_a_push_off_the_table_gets_behind_the_object_then_pushes_to_the_nearer_edge() -> None:
