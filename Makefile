@@ -11,7 +11,7 @@ UV     ?= $(BIN)/uv
 TORCH_INDEX_URL ?=
 PIP_TORCH := $(if $(TORCH_INDEX_URL),--extra-index-url $(TORCH_INDEX_URL))
 
-.PHONY: venv lock demo test lint stack eval eval-v3 eval-v4 eval-v5 eval-v6 eval-v7 compose-check clean
+.PHONY: venv lock demo test lint stack eval eval-v3 eval-v4 eval-v5 eval-v6 eval-v7 eval-v8 compose-check clean
 
 # the versions of the lock, hash-checked; then the project itself, without resolving anything
 $(STAMP): pyproject.toml $(LOCKS)/dev.txt
@@ -118,6 +118,15 @@ eval-v7: $(STAMP)
 	for t in $(V7_ORACLE_TASKS); do $(V7_RUN) --methods vlmpc-oracle --inputs language \
 		--tasks $$t || exit 1; done
 	$(REPORT) --name protocol-v7 --against protocol-v6
+
+## local rules v18 (a flat pick aims at half the towel's height; no pixel cost in a wipe): the
+## two tasks they change, vlmpc and vlmpc-prior on both inputs; the other cells stay protocol-v7's
+V8_RUN = $(BIN)/python -m services.eval run --runs-dir results --launch --name protocol-v8 \
+	--base-port 17800 --seeds test:20 --parallel 2 --methods vlmpc,vlmpc-prior
+eval-v8: $(STAMP)
+	for t in wipe_spill long_horizon; do for i in language goal; do \
+		$(V8_RUN) --inputs $$i --tasks $$t || exit 1; done; done
+	$(REPORT) --name protocol-v8 --against protocol-v7
 
 compose-check:
 	docker-compose -f docker-compose.yml config -q

@@ -151,6 +151,20 @@ def test_without_a_compiler_the_fast_rollout_falls_back_to_pytorch(monkeypatch) 
         kernels.module.cache_clear()
 
 
+def test_a_build_lock_left_by_a_killed_build_is_removed(tmp_path) -> None:
+    import os
+    import time
+
+    lock = tmp_path / "lock"
+    lock.touch()
+    assert not kernels.clear_stale_lock(tmp_path)  # a build in progress: left alone
+    assert lock.exists()
+    old = time.time() - kernels.STALE_LOCK_S - 1
+    os.utime(lock, (old, old))
+    assert kernels.clear_stale_lock(tmp_path) and not lock.exists()
+    assert not kernels.clear_stale_lock(tmp_path)  # nothing there: nothing to do
+
+
 def test_kernel_refuses_a_state_of_the_wrong_layout() -> None:
     module = kernels.module()
     if module is None:
