@@ -399,13 +399,11 @@ def grasp_z(goal_name: str, goal: np.ndarray, s: SceneState, p: RuleParams) -> f
     half, whose centre lies ~1.5 cm above the equator of a 5 cm sphere); for a flat one, half
     its top's height (its seen centre is its top surface: fingers closed within the dead band
     above that hold a 2 cm towel by its upper edge, and it slips out while it is dragged)."""
-    flat = s.flat_tops.get(goal_name)
-    if flat is not None and flat <= p.table_z_m + p.hover_m:
-        return (flat + p.table_z_m) / 2
-    top = s.tops.get(goal_name)
-    if top is None or top > p.table_z_m + p.hover_m:  # not round, or held up in the air
+    flat = goal_name in s.flat_tops
+    top = s.flat_tops[goal_name] if flat else s.tops.get(goal_name)
+    if top is None or top > p.table_z_m + p.hover_m:  # neither, or held up in the air
         return float(goal[2])
-    return (top + p.table_z_m) / 2 - p.round_grasp_below_m
+    return (top + p.table_z_m) / 2 - (0.0 if flat else p.round_grasp_below_m)
 
 
 def _signs(delta: np.ndarray, deadband: float) -> list[int]:
