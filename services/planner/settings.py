@@ -145,6 +145,13 @@ class PlannerSettings(ServiceSettings):
         "of its tracked centre: a spill is wiped, not moved, and the tracked centre drifts to "
         "what is left of it, away from the towel that wipes it",
     )
+    aim_height_verbs: tuple[str, ...] = Field(
+        default=("wipe",),
+        description="sub-task verbs in which Eq. 12 in world space draws the fingertips to the "
+        "height of φC's 3-D aim (where it gives one) instead of the sub-goal's surface: in a "
+        "wipe, the height the towel is held at (on the spill's surface the fingers press into "
+        'the table and the hand stalls; docs/planner.md); JSON list, e.g. ["pick","wipe"]',
+    )
     interference_weight: float = Field(default=1.0, ge=0, description="Eq. 12 second term")
     interference_radius_px: float = Field(
         default=12.0, gt=0, description="Eq. 12: distance to interference counted up to this"

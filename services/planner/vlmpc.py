@@ -323,6 +323,11 @@ class VLMPC:
         reaching = loc.subtask is not None and loc.subtask.verb == "reach"
         return target == "aim" or (target == "reach_aim" and reaching)
 
+    def _at_aim_height(self, loc: LocalizeResult) -> bool:
+        """Whether Eq. 12 draws the fingertips to φC's aim height (``aim_height_verbs``)."""
+        verb = loc.subtask.verb if loc.subtask is not None else None
+        return verb in self.settings.aim_height_verbs and loc.aim_m is not None
+
     def _image_cost(
         self,
         loc: LocalizeResult,
@@ -381,6 +386,9 @@ class VLMPC:
         target = lifted[0]
         if self._aiming(loc) and loc.aim_m is not None:  # φs's 3-D aim, fixed over τ
             target = torch.tensor(loc.aim_m, dtype=torch.float32).expand_as(lifted[0])
+        elif self._at_aim_height(loc):  # e.g. over the spill, at the height the towel is held
+            target = target.clone()
+            target[..., 2] = float(loc.aim_m[2])  # type: ignore[index]
         cost = vlm_cost(ee, target, interference, s.interference_weight, radius_m)
         if with_moved and np.isfinite(z[-1]):
             dest = lifted[0]

@@ -41,7 +41,7 @@ from services.common.schemas import Box
 from services.vlm_gateway.scene import GRIPPER, OFF_TABLE
 
 RULES_ID = "local-rules"
-RULES_VERSION = 18
+RULES_VERSION = 19
 """Bumped when a rule changes (the prompt id/version of answers the rules give). v9: goal
 plans where O_t looks like G (v8 refused them); every answer v8 gave is the same. v10: the
 desk tasks' pull / slide (new classes and verbs); a request with no task infers, on a tie,
@@ -65,7 +65,9 @@ v17: φC's answer also gives ``destination_m`` (:func:`destination_m`) and, for 
 table, ``moved``; the aim is computed once for both its forms; all else as in v16. v18: φD
 answers w_D = 0 in a wipe sub-task with a goal image (was 0.5 when it is the last); a pick of
 a flat object (the towel) aims at half its top's height, not its top surface
-(:func:`grasp_z`); all else as in v17."""
+(:func:`grasp_z`); all else as in v17. v19: φC's 3-D aim in a wipe holds the fingertips at the
+height the towel is held at, not on the spill's surface (:func:`aim_m`); φs's direction and
+everything else as in v18."""
 
 
 @dataclass(frozen=True)
@@ -117,6 +119,10 @@ class RuleParams:
     patch_m: float = 0.04
     """A wipe goes to the visible part of the surface within this of its nearest visible point
     (the middle of what is left can lie under the towel already)."""
+    wipe_z_m: float = 0.012
+    """φC's 3-D aim in a wipe holds the fingertips this high over the table: the fingers' ends
+    (8.5 mm below the fingertip point) clear it and the towel held between them slides on it.
+    Lower, the fingers press into the table and the hand stalls (dev seed 45, docs/planner.md)."""
     pull_hook_m: float = 0.005
     """A drawer handle's seen centre lies between its bar and the face: the fingers come down
     this far short of it (along the pull), inside the bar."""
@@ -540,12 +546,17 @@ def aim_m(
     task: SubTask, goal_name: str, s: SceneState, p: RuleParams, nxt: SubTask | None = None
 ) -> np.ndarray | None:
     """φC's aim in the world: where φs's offset (:func:`_offset_3d`) puts the fingertips, in
-    metres. None without 3-D."""
+    metres; in a wipe, at the sweep's height (``wipe_z_m``). None without 3-D."""
     ee = s.centres.get(GRIPPER)
     delta = None if ee is None else _offset_3d(task, nxt, goal_name, s, p)
     if ee is None or delta is None or not np.all(np.isfinite(delta)):
         return None
-    return np.asarray(ee + delta, dtype=np.float64)
+    at: np.ndarray = np.asarray(ee + delta, dtype=np.float64)
+    if task.verb == "wipe":
+        # φs descends toward the surface within its dead band (steps of 2 cm land anywhere in
+        # it); a finer aim says where in that band the sweep is held
+        at[2] = p.table_z_m + p.wipe_z_m
+    return at
 
 
 def aim(at_m: np.ndarray | None, s: SceneState, camera: Camera | None) -> list[float] | None:

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from services.common.gateway_api import LocalizeResult
+from services.common.gateway_api import LocalizeResult, SubTask
 from services.common.geometry import Camera, intrinsics_from_fov, look_at
 from services.common.schemas import Box
 from services.planner import world_cost as wc
@@ -196,3 +196,31 @@ def test_a_push_off_the_table_is_scored_by_where_the_block_goes() -> None:
     # on the image, the destination projected: the block's ~2 px a step, Σ_τ ≈ 30 px more for A
     gain_px = (image[1] - image[0]) - (image_plain[1] - image_plain[0])
     assert image[0] < image[1] and gain_px == pytest.approx(30.0, abs=4.0)
+
+
+def test_a_wipe_draws_the_fingertips_to_the_aims_height_not_the_surface() -> None:
+    """Two candidates over the same ground track, one coming down 1 cm a step toward the
+    block's top (4 cm), one holding its height (10 cm). On the surface's height the first is
+    preferred; in a wipe (``aim_height_verbs``) with φC's aim at 10 cm, the second, Σ_τ of its
+    distances to the tracked sub-goal raised to that height. Other verbs keep the surface."""
+    loc, ctx, o_t, frames, seq = _two_candidates()
+    seq[:, :, :3] = torch.tensor([[0.0, 0.02, -0.01], [0.0, 0.02, 0.0]]).unsqueeze(1)
+    aim = [0.45, 0.05, 0.10]
+    wipe = loc.model_copy(
+        update={"aim_m": aim, "subtask": SubTask(verb="wipe", target="towel", destination="cube")}
+    )
+
+    def costs(answer: LocalizeResult, **settings: Any) -> list[float]:
+        planner: Any = make_planner("vlmpc", PlannerSettings(**settings))
+        return list(planner._vlm_cost(answer, ctx, o_t, frames, seq, {})[0].tolist())
+
+    surface = costs(wipe, aim_height_verbs=())
+    assert surface[0] < surface[1]
+    held = costs(wipe)  # the default: ("wipe",)
+    assert held[1] < held[0]
+    path = E0 + np.outer(np.arange(1, 6), [0.0, 0.02, 0.0])
+    want = float(np.linalg.norm(path - np.array(aim), axis=1).sum())
+    assert held[1] == pytest.approx(want, abs=0.01)  # the tracked block is at the aim's x, y
+    reach = wipe.model_copy(update={"subtask": SubTask(verb="reach", target="cube")})
+    assert costs(reach) == costs(reach, aim_height_verbs=())
+    assert costs(wipe.model_copy(update={"aim_m": None})) == surface

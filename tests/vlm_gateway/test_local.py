@@ -572,6 +572,24 @@ def test_a_wipe_goes_to_the_nearest_part_of_what_is_left() -> None:
     assert (d.dx, d.dy, d.dz, d.g) == (0, 1, 0, 1)  # on to the nearer strip, towel held low
 
 
+def test_a_wipes_3d_aim_holds_the_towel_at_its_sweep_height() -> None:
+    """φs heads for the spill's surface within its dead band; φC's aim_m says where in that
+    band: the fingers' ends clear of the table. Other verbs aim at φs's offset as before."""
+    p = rules.RuleParams()
+    wipe = SubTask(verb="wipe", target="towel", destination="spill")
+    s = _state(gripper=(0.55, 0.1, 0.006), towel=(0.55, 0.1, 0.01), spill=(0.55, 0.0, 0.001))
+    s.hints["grasped"] = True
+    d = rules.direction(wipe, "spill", s, p, None)
+    assert (d.dy, d.dz) == (-1, 0)  # 5 mm under the aim: inside the dead band
+    at = rules.aim_m(wipe, "spill", s, p)
+    assert at is not None
+    assert at[:2] == pytest.approx([0.55, 0.0], abs=1e-6)
+    assert at[2] == pytest.approx(p.table_z_m + p.wipe_z_m)
+    pick = SubTask(verb="pick", target="cube")
+    s = _state(gripper=(0.5, 0.0, 0.2), cube=(0.5, 0.0, 0.02))
+    assert rules.aim_m(pick, "cube", s, p)[2] == pytest.approx(0.02)
+
+
 def test_an_object_hidden_under_fingers_opened_over_its_destination_was_placed() -> None:
     p = rules.RuleParams()
     plan = [
