@@ -11,7 +11,7 @@ UV     ?= $(BIN)/uv
 TORCH_INDEX_URL ?=
 PIP_TORCH := $(if $(TORCH_INDEX_URL),--extra-index-url $(TORCH_INDEX_URL))
 
-.PHONY: venv lock demo test lint stack eval eval-v3 eval-v4 eval-v5 eval-v6 eval-v7 eval-v8 compose-check clean
+.PHONY: venv lock demo test lint stack eval eval-v3 eval-v4 eval-v5 eval-v6 eval-v7 eval-v8 eval-v9 compose-check clean
 
 # the versions of the lock, hash-checked; then the project itself, without resolving anything
 $(STAMP): pyproject.toml $(LOCKS)/dev.txt
@@ -127,6 +127,16 @@ eval-v8: $(STAMP)
 	for t in wipe_spill long_horizon; do for i in language goal; do \
 		$(V8_RUN) --inputs $$i --tasks $$t || exit 1; done; done
 	$(REPORT) --name protocol-v8 --against protocol-v7
+
+## local rules v19 + PLANNER_AIM_HEIGHT_VERBS=["wipe"] (a wipe is swept at 1.2 cm, not on the
+## spill's surface): vlmpc on the two tasks with a wipe; φs is unchanged, so vlmpc-prior's
+## episodes are protocol-v8's
+V9_RUN = $(BIN)/python -m services.eval run --runs-dir results --launch --name protocol-v9 \
+	--base-port 17900 --seeds test:20 --parallel 2 --methods vlmpc
+eval-v9: $(STAMP)
+	for t in wipe_spill long_horizon; do for i in language goal; do \
+		$(V9_RUN) --inputs $$i --tasks $$t || exit 1; done; done
+	$(REPORT) --name protocol-v9 --against protocol-v8
 
 compose-check:
 	docker-compose -f docker-compose.yml config -q
