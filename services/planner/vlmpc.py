@@ -323,10 +323,12 @@ class VLMPC:
         reaching = loc.subtask is not None and loc.subtask.verb == "reach"
         return target == "aim" or (target == "reach_aim" and reaching)
 
-    def _at_aim_height(self, loc: LocalizeResult) -> bool:
-        """Whether Eq. 12 draws the fingertips to φC's aim height (``aim_height_verbs``)."""
+    def _aim_height(self, loc: LocalizeResult) -> float | None:
+        """The height of φC's aim where Eq. 12 draws the fingertips to it (``aim_height_verbs``)."""
         verb = loc.subtask.verb if loc.subtask is not None else None
-        return verb in self.settings.aim_height_verbs and loc.aim_m is not None
+        if verb not in self.settings.aim_height_verbs or loc.aim_m is None:
+            return None
+        return float(loc.aim_m[2])
 
     def _image_cost(
         self,
@@ -386,9 +388,9 @@ class VLMPC:
         target = lifted[0]
         if self._aiming(loc) and loc.aim_m is not None:  # φs's 3-D aim, fixed over τ
             target = torch.tensor(loc.aim_m, dtype=torch.float32).expand_as(lifted[0])
-        elif self._at_aim_height(loc):  # e.g. over the spill, at the height the towel is held
-            target = target.clone()
-            target[..., 2] = float(loc.aim_m[2])  # type: ignore[index]
+        elif (height := self._aim_height(loc)) is not None:
+            target = target.clone()  # e.g. over the spill, at the height the towel is held
+            target[..., 2] = height
         cost = vlm_cost(ee, target, interference, s.interference_weight, radius_m)
         if with_moved and np.isfinite(z[-1]):
             dest = lifted[0]

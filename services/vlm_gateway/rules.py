@@ -121,8 +121,9 @@ class RuleParams:
     (the middle of what is left can lie under the towel already)."""
     wipe_z_m: float = 0.012
     """φC's 3-D aim in a wipe holds the fingertips this high over the table: the fingers' ends
-    (8.5 mm below the fingertip point) clear it and the towel held between them slides on it.
-    Lower, the fingers press into the table and the hand stalls (dev seed 45, docs/planner.md)."""
+    (on the table once the fingertip point is below 8.6 mm) clear it, and the towel held between
+    them slides on it. Lower, the fingers press into the table and the hand stalls (dev seed 45,
+    docs/planner.md)."""
     pull_hook_m: float = 0.005
     """A drawer handle's seen centre lies between its bar and the face: the fingers come down
     this far short of it (along the pull), inside the bar."""
