@@ -139,6 +139,15 @@ class PlannerSettings(ServiceSettings):
         "colour left in its box on the predicted frame) × its extent "
         "(services/planner/mess_cost.py); 0: the paper's Eq. 12",
     )
+    w_grip: float = Field(
+        default=0.0,
+        ge=0,
+        description="weight of a gripper term in Eq. 12 (world space): per step, the cost of a "
+        "candidate whose gripper command is not the one φC's sub-task wants on O_t (closed at "
+        "what a pick takes, while carrying what a place moves, in a wipe; "
+        "services/planner/grip_cost.py); no effect where all candidates share one command "
+        "(gripper_sampling hold); 0: the paper's Eq. 12",
+    )
     mess_fixed: bool = Field(
         default=False,
         description="in wipe sub-tasks, measure Eq. 12 to the sub-goal's centre on O_t instead "

@@ -29,7 +29,7 @@ from services.common.gateway_api import (
 )
 from services.common.schemas import Box
 from services.planner import conditional_sampling as cs
-from services.planner import mess_cost
+from services.planner import grip_cost, mess_cost
 from services.planner import world_cost as wc
 from services.planner.base import EpisodeContext, StepDecision, register_planner
 from services.planner.decision import decision_record
@@ -398,6 +398,15 @@ class VLMPC:
                 x, y, _ = loc.destination_m
                 dest = torch.tensor([x, y, float(z[-1])], dtype=torch.float32).expand_as(dest)
             cost = cost + s.w_moved * vlm_cost(lifted[last], dest)
+        if s.w_grip > 0:  # judged on O_t: where the fingertips are now, the sub-goal on O_t
+            x1, y1, x2, y2 = scale_box(boxes[1], sx, sy)
+            centre = torch.tensor([(x1 + x2) / 2, (y1 + y2) / 2])
+            goal_m = wc.lift(cam, centre, torch.tensor(float(z[0]))).numpy()
+            obs = ctx.observation
+            verb = loc.subtask.verb if loc.subtask is not None else None
+            held = holding(obs.gripper_closed, obs.gripper_width_m)
+            want = grip_cost.wanted(verb, np.asarray(obs.ee_pose.position_m), goal_m, held)
+            cost = cost + grip_cost.gripper_cost(seq, want, s.w_grip)
         return cost
 
     async def step(self, ctx: EpisodeContext) -> StepDecision:
