@@ -11,7 +11,7 @@ UV     ?= $(BIN)/uv
 TORCH_INDEX_URL ?=
 PIP_TORCH := $(if $(TORCH_INDEX_URL),--extra-index-url $(TORCH_INDEX_URL))
 
-.PHONY: venv lock demo test lint stack eval eval-v3 eval-v4 eval-v5 eval-v6 eval-v7 eval-v8 eval-v9 compose-check clean
+.PHONY: venv lock demo test lint stack eval eval-v3 eval-v4 eval-v5 eval-v6 eval-v7 eval-v8 eval-v9 eval-v9-grip compose-check clean
 
 # the versions of the lock, hash-checked; then the project itself, without resolving anything
 $(STAMP): pyproject.toml $(LOCKS)/dev.txt
@@ -136,7 +136,18 @@ V9_RUN = $(BIN)/python -m services.eval run --runs-dir results --launch --name p
 eval-v9: $(STAMP)
 	for t in wipe_spill long_horizon; do for i in language goal; do \
 		$(V9_RUN) --inputs $$i --tasks $$t || exit 1; done; done
+	$(BIN)/python -m services.eval run --runs-dir results --launch --name protocol-v9 \
+		--base-port 17900 --seeds test:20 --parallel 2 --methods vlmpc-oracle \
+		--inputs language --tasks wipe_spill
 	$(REPORT) --name protocol-v9 --against protocol-v8
+
+## the opt-in gripper term and the carry's height (PLANNER_W_GRIP, PLANNER_AIM_HEIGHT_VERBS):
+## can the cost alone steer vlmpc-rs's random candidates through a pick and a place?
+eval-v9-grip: $(STAMP)
+	PLANNER_W_GRIP=0.05 PLANNER_AIM_HEIGHT_VERBS='["wipe","place"]' $(BIN)/python -m services.eval \
+		run --runs-dir results --launch --name protocol-v9-grip --base-port 18000 \
+		--methods vlmpc-rs,vlmpc --seeds test:20 --parallel 2 --inputs language --tasks put_in_bowl
+	$(REPORT) --name protocol-v9-grip --against protocol-v7
 
 compose-check:
 	docker-compose -f docker-compose.yml config -q
