@@ -142,6 +142,9 @@ eval-v9: $(STAMP)
 	$(BIN)/python -m services.eval run --runs-dir results --launch --name protocol-v9 \
 		--base-port 18500 --seeds test:20 --parallel 1 --methods vlmpc-rs \
 		--inputs language --tasks put_in_bowl
+	$(BIN)/python -m services.eval run --runs-dir results --launch --name protocol-v9 \
+		--base-port 18500 --seeds test:20 --parallel 1 --methods vlmpc-rs \
+		--inputs goal --tasks put_in_bowl
 	$(REPORT) --name protocol-v9 --against protocol-v8
 
 ## the opt-in gripper term and the carry's height (PLANNER_W_GRIP, PLANNER_AIM_HEIGHT_VERBS):
@@ -153,7 +156,10 @@ eval-v9-grip: $(STAMP)
 	PLANNER_W_GRIP=0.05 PLANNER_AIM_HEIGHT_VERBS='["wipe","place"]' $(BIN)/python -m services.eval \
 		run --runs-dir results --launch --name protocol-v9-grip --base-port 18000 \
 		--methods vlmpc-rs --seeds test:20 --parallel 2 --inputs language --tasks wipe_spill
-	$(REPORT) --name protocol-v9-grip --against protocol-v7
+	PLANNER_W_GRIP=0.05 PLANNER_AIM_HEIGHT_VERBS='["wipe","place"]' $(BIN)/python -m services.eval \
+		run --runs-dir results --launch --name protocol-v9-grip --base-port 18000 \
+		--methods vlmpc-rs --seeds test:20 --parallel 2 --inputs goal --tasks put_in_bowl
+	$(REPORT) --name protocol-v9-grip --against protocol-v9
 
 compose-check:
 	docker-compose -f docker-compose.yml config -q
