@@ -27,6 +27,7 @@ from services.common.gateway_api import (
     LocalizeResult,
     SwitchRequest,
 )
+from services.common.geometry import Camera
 from services.common.schemas import Box
 from services.planner import conditional_sampling as cs
 from services.planner import grip_cost, mess_cost
@@ -313,9 +314,14 @@ class VLMPC:
             return diag
         z = wc.surface_heights(np.array([[box.x1, box.y1, box.x2, box.y2]]), ctx.depth, ctx.camera)
         cam = ctx.camera.scaled(sx, sy)
+        return diag * wc.metres_per_pixel(cam, VLMPC._surface_centre(box, cam, sx, sy, z[0]))
+
+    @staticmethod
+    def _surface_centre(box: Box, cam: Camera, sx: float, sy: float, z: float) -> np.ndarray:
+        """A box's centre on O_t lifted to the world at height ``z`` (``cam`` at image_size)."""
+        x1, y1, x2, y2 = scale_box(box, sx, sy)
         centre = torch.tensor([(x1 + x2) / 2, (y1 + y2) / 2])
-        at = wc.lift(cam, centre, torch.tensor(float(z[0]))).numpy()
-        return diag * wc.metres_per_pixel(cam, at)
+        return wc.lift(cam, centre, torch.tensor(float(z))).numpy()
 
     def _aiming(self, loc: LocalizeResult) -> bool:
         """Whether Eq. 12 attracts to φC's aim (``vlm_cost_target``) instead of s_t."""
@@ -399,9 +405,7 @@ class VLMPC:
                 dest = torch.tensor([x, y, float(z[-1])], dtype=torch.float32).expand_as(dest)
             cost = cost + s.w_moved * vlm_cost(lifted[last], dest)
         if s.w_grip > 0:  # judged on O_t: where the fingertips are now, the sub-goal on O_t
-            x1, y1, x2, y2 = scale_box(boxes[1], sx, sy)
-            centre = torch.tensor([(x1 + x2) / 2, (y1 + y2) / 2])
-            goal_m = wc.lift(cam, centre, torch.tensor(float(z[0]))).numpy()
+            goal_m = self._surface_centre(boxes[1], cam, sx, sy, z[0])
             obs = ctx.observation
             verb = loc.subtask.verb if loc.subtask is not None else None
             held = holding(obs.gripper_closed, obs.gripper_width_m)
