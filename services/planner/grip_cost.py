@@ -5,9 +5,9 @@ closed. Where candidates differ in their gripper command (``vlmpc-rs`` draws it 
 sequence) no cost ranks a grasp above a pass-by, so a random sampler never holds anything. The
 term is what a VLM judging O_t knows about the fingers: at what a pick takes, close; carrying
 what a place moves and not yet over where it goes, keep closed; over it, open; a wipe's tool is
-held. It is judged once, on O_t, for every candidate alike: where all candidates share one
-command (VLMPC's ``hold`` sampling) it shifts every cost by the same amount and changes no
-choice.
+held. It is judged once, on O_t, for every candidate alike, and only where the command is a
+choice: where all candidates share one (VLMPC's ``hold`` sampling) it would shift every cost by
+the same amount, so it is left out and VLMPC's costs are the paper's.
 """
 
 from __future__ import annotations
@@ -39,6 +39,12 @@ def wanted(verb: str | None, ee_m: np.ndarray, goal_m: np.ndarray, holding: bool
     if verb == "wipe":
         return 1
     return None
+
+
+def is_choice(seq: torch.Tensor) -> bool:
+    """Whether candidates ``seq`` [N, T, 7] differ in their gripper command."""
+    g = seq[:, 0, GRIPPER] >= 0.5
+    return bool(g.any()) and not bool(g.all())
 
 
 def gripper_cost(seq: torch.Tensor, target: int | None, weight: float) -> torch.Tensor:

@@ -140,13 +140,14 @@ class PlannerSettings(ServiceSettings):
         "(services/planner/mess_cost.py); 0: the paper's Eq. 12",
     )
     w_grip: float = Field(
-        default=0.0,
+        default=0.05,
         ge=0,
         description="weight of a gripper term in Eq. 12 (world space): per step, the cost of a "
         "candidate whose gripper command is not the one φC's sub-task wants on O_t (closed at "
         "what a pick takes, while carrying what a place moves, in a wipe; "
         "services/planner/grip_cost.py); no effect where all candidates share one command "
-        "(gripper_sampling hold); 0: the paper's Eq. 12",
+        "(gripper_sampling hold, VLMPC's); 0: the paper's Eq. 12, where vlmpc-rs never holds "
+        "what it grasps (docs/planner.md)",
     )
     mess_fixed: bool = Field(
         default=False,
@@ -155,11 +156,13 @@ class PlannerSettings(ServiceSettings):
         "what is left of it, away from the towel that wipes it",
     )
     aim_height_verbs: tuple[str, ...] = Field(
-        default=("wipe",),
+        default=("wipe", "place"),
         description="sub-task verbs in which Eq. 12 in world space draws the fingertips to the "
         "height of φC's 3-D aim (where it gives one) instead of the sub-goal's surface: in a "
         "wipe, the height the towel is held at (on the spill's surface the fingers press into "
-        'the table and the hand stalls; docs/planner.md); JSON list, e.g. ["pick","wipe"]',
+        "the table and the hand stalls); in a place, the carry's height over the destination "
+        "(on its surface the carried object is pushed against a bowl's rim; docs/planner.md); "
+        'JSON list, e.g. ["pick","wipe"]',
     )
     interference_weight: float = Field(default=1.0, ge=0, description="Eq. 12 second term")
     interference_radius_px: float = Field(

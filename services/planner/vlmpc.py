@@ -404,7 +404,7 @@ class VLMPC:
                 x, y, _ = loc.destination_m
                 dest = torch.tensor([x, y, float(z[-1])], dtype=torch.float32).expand_as(dest)
             cost = cost + s.w_moved * vlm_cost(lifted[last], dest)
-        if s.w_grip > 0:  # judged on O_t: where the fingertips are now, the sub-goal on O_t
+        if s.w_grip > 0 and grip_cost.is_choice(seq):  # judged on O_t, for every candidate
             goal_m = self._surface_centre(boxes[1], cam, sx, sy, z[0])
             obs = ctx.observation
             verb = loc.subtask.verb if loc.subtask is not None else None

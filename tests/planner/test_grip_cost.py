@@ -93,7 +93,7 @@ def test_at_what_a_pick_takes_the_closing_candidate_wins() -> None:
     """Same path, open against closed: without the term they tie; with it, at the cube the
     closed one is cheaper by w·T, 3 cm above it the open one."""
     at_cube = _scene(BLOCK + np.array([0, 0, 0.01]), [0.0, 1.0], "pick")
-    plain = _costs(at_cube)
+    plain = _costs(at_cube, w_grip=0)
     assert plain[0] == pytest.approx(plain[1])
     with_term = _costs(at_cube, w_grip=0.05)
     assert with_term[0] - with_term[1] == pytest.approx(0.25, abs=1e-4)
@@ -101,13 +101,12 @@ def test_at_what_a_pick_takes_the_closing_candidate_wins() -> None:
     assert above[1] - above[0] == pytest.approx(0.25, abs=1e-4)
 
 
-def test_candidates_sharing_one_command_keep_their_order() -> None:
-    """VLMPC's ``hold`` sampling: every candidate carries the same command, so the term shifts
-    all costs alike; a push has no term at all."""
-    scene = _scene(BLOCK + np.array([0, 0, 0.01]), [1.0, 1.0], "pick")
-    seq = scene[4]
-    seq[1, :, 0] = 0.02  # the second candidate moves away from the cube
-    plain, with_term = _costs(scene), _costs(scene, w_grip=0.05)
-    assert with_term[1] - with_term[0] == pytest.approx(plain[1] - plain[0], abs=1e-5)
+def test_candidates_sharing_one_command_keep_the_papers_costs() -> None:
+    """VLMPC's ``hold`` sampling: every candidate carries the same command, closed or open, so
+    the term is left out and Eq. 12's costs are unchanged; a push has no term at all."""
+    for command in (1.0, 0.0):
+        scene = _scene(BLOCK + np.array([0, 0, 0.01]), [command, command], "pick")
+        scene[4][1, :, 0] = 0.02  # the second candidate moves away from the cube
+        assert _costs(scene, w_grip=0.05) == _costs(scene, w_grip=0)
     push = _scene(BLOCK + np.array([0, 0, 0.01]), [0.0, 1.0], "push")
-    assert _costs(push, w_grip=0.05) == pytest.approx(_costs(push))
+    assert _costs(push, w_grip=0.05) == pytest.approx(_costs(push, w_grip=0))

@@ -216,7 +216,7 @@ def test_a_wipe_draws_the_fingertips_to_the_aims_height_not_the_surface() -> Non
 
     surface = costs(wipe, aim_height_verbs=())
     assert surface[0] < surface[1]
-    held = costs(wipe)  # the default: ("wipe",)
+    held = costs(wipe)  # the default: ("wipe", "place")
     assert held[1] < held[0]
     path = E0 + np.outer(np.arange(1, 6), [0.0, 0.02, 0.0])
     want = float(np.linalg.norm(path - np.array(aim), axis=1).sum())
