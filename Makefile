@@ -11,7 +11,7 @@ UV     ?= $(BIN)/uv
 TORCH_INDEX_URL ?=
 PIP_TORCH := $(if $(TORCH_INDEX_URL),--extra-index-url $(TORCH_INDEX_URL))
 
-.PHONY: venv lock demo test lint stack eval eval-v3 eval-v4 eval-v5 eval-v6 eval-v7 eval-v8 eval-v9 eval-v9-grip compose-check clean
+.PHONY: venv lock demo test lint stack eval eval-v3 eval-v4 eval-v5 eval-v6 eval-v7 eval-v8 eval-v9 eval-v9-grip eval-v10 compose-check clean
 
 # the versions of the lock, hash-checked; then the project itself, without resolving anything
 $(STAMP): pyproject.toml $(LOCKS)/dev.txt
@@ -131,8 +131,11 @@ eval-v8: $(STAMP)
 ## local rules v19 + PLANNER_AIM_HEIGHT_VERBS=["wipe"] (a wipe is swept at 1.2 cm, not on the
 ## spill's surface): vlmpc on the two tasks with a wipe; φs is unchanged, so vlmpc-prior's
 ## episodes are protocol-v8's
+## (the defaults of the time, pinned: PLANNER_W_GRIP=0, PLANNER_AIM_HEIGHT_VERBS=["wipe"])
 V9_RUN = $(BIN)/python -m services.eval run --runs-dir results --launch --name protocol-v9 \
 	--base-port 17900 --seeds test:20 --parallel 2 --methods vlmpc
+eval-v9: export PLANNER_W_GRIP = 0
+eval-v9: export PLANNER_AIM_HEIGHT_VERBS = ["wipe"]
 eval-v9: $(STAMP)
 	for t in wipe_spill long_horizon; do for i in language goal; do \
 		$(V9_RUN) --inputs $$i --tasks $$t || exit 1; done; done
@@ -160,6 +163,23 @@ eval-v9-grip: $(STAMP)
 		run --runs-dir results --launch --name protocol-v9-grip --base-port 18000 \
 		--methods vlmpc-rs --seeds test:20 --parallel 2 --inputs goal --tasks put_in_bowl
 	$(REPORT) --name protocol-v9-grip --against protocol-v9
+
+## the gripper term and the carry's height on by default (24 Dec 2026): the cells they change —
+## long_horizon's place (vlmpc, both inputs; vlmpc-rs), put_in_bowl's vlmpc with goal input and
+## vlmpc-oracle; vlmpc-rs with goal input where protocol-v2's 10 seeds were all there was
+## (neither setting acts on a reach or a push); the rest of the defaults' put_in_bowl and
+## wipe_spill vlmpc-rs cells are protocol-v9-grip's (the same settings)
+V10_RUN = $(BIN)/python -m services.eval run --runs-dir results --launch --name protocol-v10 \
+	--base-port 20000 --seeds test:20 --parallel 2
+eval-v10: $(STAMP)
+	for i in language goal; do $(V10_RUN) --methods vlmpc --inputs $$i --tasks long_horizon \
+		|| exit 1; done
+	$(V10_RUN) --methods vlmpc-rs --inputs language --tasks long_horizon
+	$(V10_RUN) --methods vlmpc --inputs goal --tasks put_in_bowl
+	$(V10_RUN) --methods vlmpc-oracle --inputs language --tasks put_in_bowl
+	for t in push_button push_off_table move_to_area; do \
+		$(V10_RUN) --methods vlmpc-rs --inputs goal --tasks $$t || exit 1; done
+	$(REPORT) --name protocol-v10 --against protocol-v9
 
 compose-check:
 	docker-compose -f docker-compose.yml config -q
