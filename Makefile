@@ -177,7 +177,7 @@ eval-v10: $(STAMP)
 	$(V10_RUN) --methods vlmpc-rs --inputs language --tasks long_horizon
 	$(V10_RUN) --methods vlmpc --inputs goal --tasks put_in_bowl
 	$(V10_RUN) --methods vlmpc-oracle --inputs language --tasks put_in_bowl
-	for t in push_button push_off_table move_to_area; do \
+	for t in push_button push_off_table move_to_area long_horizon; do \
 		$(V10_RUN) --methods vlmpc-rs --inputs goal --tasks $$t || exit 1; done
 	$(REPORT) --name protocol-v10 --against protocol-v9
 
