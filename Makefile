@@ -152,16 +152,14 @@ eval-v9: $(STAMP)
 
 ## the opt-in gripper term and the carry's height (PLANNER_W_GRIP, PLANNER_AIM_HEIGHT_VERBS):
 ## can the cost alone steer vlmpc-rs's random candidates through a pick and a place?
+V9G_RUN = $(BIN)/python -m services.eval run --runs-dir results --launch --name protocol-v9-grip \
+	--base-port 18000 --seeds test:20 --parallel 2
+eval-v9-grip: export PLANNER_W_GRIP = 0.05
+eval-v9-grip: export PLANNER_AIM_HEIGHT_VERBS = ["wipe","place"]
 eval-v9-grip: $(STAMP)
-	PLANNER_W_GRIP=0.05 PLANNER_AIM_HEIGHT_VERBS='["wipe","place"]' $(BIN)/python -m services.eval \
-		run --runs-dir results --launch --name protocol-v9-grip --base-port 18000 \
-		--methods vlmpc-rs,vlmpc --seeds test:20 --parallel 2 --inputs language --tasks put_in_bowl
-	PLANNER_W_GRIP=0.05 PLANNER_AIM_HEIGHT_VERBS='["wipe","place"]' $(BIN)/python -m services.eval \
-		run --runs-dir results --launch --name protocol-v9-grip --base-port 18000 \
-		--methods vlmpc-rs --seeds test:20 --parallel 2 --inputs language --tasks wipe_spill
-	PLANNER_W_GRIP=0.05 PLANNER_AIM_HEIGHT_VERBS='["wipe","place"]' $(BIN)/python -m services.eval \
-		run --runs-dir results --launch --name protocol-v9-grip --base-port 18000 \
-		--methods vlmpc-rs --seeds test:20 --parallel 2 --inputs goal --tasks put_in_bowl
+	$(V9G_RUN) --methods vlmpc-rs,vlmpc --inputs language --tasks put_in_bowl
+	$(V9G_RUN) --methods vlmpc-rs --inputs language --tasks wipe_spill
+	$(V9G_RUN) --methods vlmpc-rs --inputs goal --tasks put_in_bowl
 	$(REPORT) --name protocol-v9-grip --against protocol-v9
 
 ## the gripper term and the carry's height on by default (24 Dec 2026): the cells they change —
