@@ -80,13 +80,19 @@ async def test_second_call_hits_and_another_image_misses(
     assert len(keys) == 3
 
 
+# The TTLs below are seconds, not tenths: on a loaded CI machine one request can take longer
+# than a short TTL, and the hit these tests need first would already be a miss.
+TTL_S = 2.0
+
+
 @needs_redis
 async def test_ttl_expiry(fake: tuple[FakeOpenAI, str], namespace: str) -> None:
     f, url = fake
-    async with gateway(_settings(url, namespace, cache_ttl_s=0.3), REDIS_URL) as (_, client):
+    async with gateway(_settings(url, namespace, cache_ttl_s=TTL_S), REDIS_URL) as (_, client):
         await client.post("/v1/direction", json=request(IMAGE))
+        stored = time.monotonic()  # the entry was written before the reply came back
         assert (await client.post("/v1/direction", json=request(IMAGE))).json()["cache"] == "hit"
-        await asyncio.sleep(0.45)
+        await asyncio.sleep(stored + TTL_S + 0.3 - time.monotonic())
         assert (await client.post("/v1/direction", json=request(IMAGE))).json()["cache"] == "miss"
     assert f.calls == 2
 
@@ -96,11 +102,15 @@ async def test_entries_copied_from_redis_keep_their_expiry(
     fake: tuple[FakeOpenAI, str], namespace: str
 ) -> None:
     f, url = fake
-    s = _settings(url, namespace, cache_ttl_s=0.4)
+    s = _settings(url, namespace, cache_ttl_s=TTL_S)
     async with gateway(s, REDIS_URL) as (_, a), gateway(s, REDIS_URL) as (_, b):
         assert (await a.post("/v1/direction", json=request(IMAGE))).json()["cache"] == "miss"
+        stored = time.monotonic()
+        # b copies the entry half-way through its life: the copy must expire with Redis's
+        # entry, not TTL_S after the copy (which would still be a hit below)
+        await asyncio.sleep(TTL_S / 2)
         assert (await b.post("/v1/direction", json=request(IMAGE))).json()["cache"] == "hit"
-        await asyncio.sleep(0.55)
+        await asyncio.sleep(stored + TTL_S + 0.3 - time.monotonic())
         assert (await b.post("/v1/direction", json=request(IMAGE))).json()["cache"] == "miss"
     assert f.calls == 2
 
