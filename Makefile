@@ -177,6 +177,8 @@ eval-v10: $(STAMP)
 	$(V10_RUN) --methods vlmpc-oracle --inputs language --tasks put_in_bowl
 	for t in push_button push_off_table move_to_area long_horizon; do \
 		$(V10_RUN) --methods vlmpc-rs --inputs goal --tasks $$t || exit 1; done
+	$(V10_RUN) --methods vlmpc-oracle --inputs language --tasks long_horizon
+	$(V10_RUN) --methods vlmpc-rs --inputs goal --tasks wipe_spill
 	$(REPORT) --name protocol-v10 --against protocol-v9
 
 compose-check:
