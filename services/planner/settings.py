@@ -164,6 +164,14 @@ class PlannerSettings(ServiceSettings):
         "(on its surface the carried object is pushed against a bowl's rim; docs/planner.md); "
         'JSON list, e.g. ["pick","wipe"]',
     )
+    survey: bool = Field(
+        default=False,
+        description="on an episode's first step, ask φC for every sub-task's sub-goal on O_0 as "
+        "well (one localize call each, subtask_index forced) and keep each box with its surface "
+        "height: a sub-goal hidden when its sub-task begins (the arm over the plate it must "
+        "place on) is then taken from O_0 instead of leaving every candidate without a cost "
+        '(docs/planner.md, "A sub-goal hidden from the start")',
+    )
     interference_weight: float = Field(default=1.0, ge=0, description="Eq. 12 second term")
     interference_radius_px: float = Field(
         default=12.0, gt=0, description="Eq. 12: distance to interference counted up to this"

@@ -120,6 +120,20 @@ def remember_sub_goal(loc: LocalizeResult, state: dict[str, Any]) -> tuple[Local
     return loc, False
 
 
+def surveyed_sub_goal(
+    loc: LocalizeResult, state: dict[str, Any]
+) -> tuple[LocalizeResult, float | None]:
+    """φC's answer with a sub-goal not seen yet filled in from the survey of O_0 (settings.survey).
+
+    Returns (result, the box's surface height on O_0, or None where nothing was filled in): the
+    box's pixels on O_t show what hides it, so its height is O_0's.
+    """
+    seen = (state.get("survey") or {}).get(loc.sub_goal_name)
+    if loc.sub_goal is not None or seen is None:
+        return loc, None
+    return loc.model_copy(update={"sub_goal": Box.model_validate(seen["box"])}), seen["z"]
+
+
 SETTLING_VERBS = ("place", "push")
 
 
@@ -171,11 +185,12 @@ class VLMPC:
             return cfg
         return dataclasses.replace(cfg, num_samples=1, include_mean=True)
 
-    async def _ask_vlm(self, ctx: EpisodeContext, timings: dict[str, float]) -> dict[str, Any]:
-        """φs, φC and φD on O_t, concurrently; only those this variant uses."""
-        obs, task, gw = ctx.observation, ctx.task, ctx.clients.gateway
+    @staticmethod
+    def _request_fields(ctx: EpisodeContext) -> dict[str, Any]:
+        """What every prompt is sent: O_t with its depth and camera, G ∨ L, the robot's state."""
+        obs, task = ctx.observation, ctx.task
         settled = ctx.state.get("settled_upto")
-        common: dict[str, Any] = {
+        return {
             "image": obs.rgb,
             "instruction": task.instruction,
             "goal_image": task.goal_image,
@@ -195,6 +210,10 @@ class VLMPC:
                 *([str(settled)] if settled is not None else []),
             ],
         }
+
+    async def _ask_vlm(self, ctx: EpisodeContext, timings: dict[str, float]) -> dict[str, Any]:
+        """φs, φC and φD on O_t, concurrently; only those this variant uses."""
+        gw, common = ctx.clients.gateway, self._request_fields(ctx)
         jobs: dict[str, Any] = {}
         if self.variant.mean == "vlm":
             jobs["direction"] = gw.direction(DirectionRequest(**common))
@@ -207,6 +226,27 @@ class VLMPC:
         answers = await asyncio.gather(*(call(f"gateway.{n}", jobs[n], timings) for n in names))
         timings["gateway_ms"] = (time.perf_counter() - t0) * 1000.0
         return dict(zip(names, answers, strict=True))
+
+    async def _survey(
+        self, ctx: EpisodeContext, loc: LocalizeResult, timings: dict[str, float]
+    ) -> dict[str, dict[str, Any]]:
+        """Every sub-task's sub-goal on this (the first) observation, by name: its box and its
+        surface height. One φC call per other sub-task, concurrently (settings.survey)."""
+        common, gw = self._request_fields(ctx), ctx.clients.gateway
+        others = [i for i in range(loc.num_subtasks) if i != loc.subtask_index]
+        asked = [gw.localize(LocalizeRequest(**common, subtask_index=i)) for i in others]
+        t0 = time.perf_counter()
+        answers = [a.result for a in await asyncio.gather(*(call("gateway", q) for q in asked))]
+        timings["gateway.survey_ms"] = (time.perf_counter() - t0) * 1000.0
+        seen: dict[str, dict[str, Any]] = {}
+        for r in (loc, *answers):
+            b = r.sub_goal
+            if b is None or not r.sub_goal_name or r.sub_goal_name in seen:
+                continue
+            z = wc.surface_heights(np.array([[b.x1, b.y1, b.x2, b.y2]]), ctx.depth, ctx.camera)
+            if np.isfinite(z[0]):
+                seen[r.sub_goal_name] = {"box": b.model_dump(mode="json"), "z": float(z[0])}
+        return seen
 
     async def _predict(
         self, ctx: EpisodeContext, seq: torch.Tensor, o_t: np.ndarray, timings: dict[str, float]
@@ -262,8 +302,10 @@ class VLMPC:
         frames: torch.Tensor,
         seq: torch.Tensor,
         timings: dict[str, float],
+        sub_goal_z: float | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Track e_t, s_t, I_t through the predictions (Eq. 11) → (C_VLM [N] (Eq. 12), boxes)."""
+        """Track e_t, s_t, I_t through the predictions (Eq. 11) → (C_VLM [N] (Eq. 12), boxes).
+        ``sub_goal_z``: the sub-goal's surface height where O_t's depth does not show it."""
         s, size = self.settings, self.settings.image_size
         assert loc.end_effector is not None and loc.sub_goal is not None
         sx, sy = size / ctx.rgb.shape[1], size / ctx.rgb.shape[0]
@@ -291,7 +333,9 @@ class VLMPC:
         cost, world = None, s.vlm_cost_space == "world"
         if world:
             boxes_full = [b for b, _ in named]
-            cost = self._world_cost(loc, ctx, boxes_full, c, seq, sx, sy, moved is not None)
+            cost = self._world_cost(
+                loc, ctx, boxes_full, c, seq, sx, sy, moved is not None, sub_goal_z
+            )
         if cost is None:
             cost, world = self._image_cost(loc, ctx, c, sx, sy, moved is not None), False
         if wiping and s.w_wipe > 0:
@@ -372,6 +416,7 @@ class VLMPC:
         sx: float,
         sy: float,
         with_moved: bool,
+        sub_goal_z: float | None = None,
     ) -> torch.Tensor | None:
         """Eq. 12 between world points (services/planner/world_cost.py): the fingertips'
         commanded path against the tracked objects lifted to their surface heights. None where
@@ -381,6 +426,8 @@ class VLMPC:
         s, size = self.settings, self.settings.image_size
         full = np.array([[b.x1, b.y1, b.x2, b.y2] for b in boxes[1:]])
         z = wc.surface_heights(full, ctx.depth, ctx.camera)
+        if sub_goal_z is not None:  # a surveyed sub-goal: O_t's depth there is what hides it
+            z[0] = sub_goal_z
         if not np.isfinite(z[0]):
             return None
         cam = ctx.camera.scaled(sx, sy)
@@ -433,14 +480,18 @@ class VLMPC:
         if frames is not None and ctx.goal is not None and pixel:
             c_pixel = pixel_cost(frames, torch.from_numpy(resize_rgb(ctx.goal, s.image_size)))
         timings["pixel_cost_ms"] = (time.perf_counter() - t0) * 1000.0
-        c_vlm, tracked, overlays, remembered = None, None, [], False
+        c_vlm, tracked, overlays, remembered, sub_goal_z = None, None, [], False, None
         loc: LocalizeResult | None = answers["localize"].result if "localize" in answers else None
         if loc is not None:
+            if s.survey and "survey" not in ctx.state:  # the first step: O_0
+                ctx.state["survey"] = await self._survey(ctx, loc, timings)
             remember_progress(loc, ctx.state)
             loc, remembered = remember_sub_goal(loc, ctx.state)
+            if not remembered:
+                loc, sub_goal_z = surveyed_sub_goal(loc, ctx.state)
             overlays = [b for b in [loc.end_effector, loc.sub_goal, *loc.interference] if b]
             if frames is not None and loc.end_effector is not None and loc.sub_goal is not None:
-                c_vlm, tracked = self._vlm_cost(loc, ctx, o_t, frames, seq, timings)
+                c_vlm, tracked = self._vlm_cost(loc, ctx, o_t, frames, seq, timings, sub_goal_z)
         t0 = time.perf_counter()
         if self.variant.costs == "pixel" and c_pixel is None:
             raise ValueError(f"{self.name} needs a goal image (pixel cost only)")
@@ -468,6 +519,7 @@ class VLMPC:
             "w_D": w_d,
             "no_cost": c_pixel is None and c_vlm is None,
             "sub_goal_remembered": remembered,
+            "sub_goal_surveyed": sub_goal_z is not None,
             "costs": {
                 "pixel": _r(c_pixel, 4) if c_pixel is not None else None,
                 "vlm": _r(c_vlm, 3) if c_vlm is not None else None,
