@@ -136,6 +136,7 @@ V9_RUN = $(BIN)/python -m services.eval run --runs-dir results --launch --name p
 	--base-port 17900 --seeds test:20 --parallel 2 --methods vlmpc
 eval-v9: export PLANNER_W_GRIP = 0
 eval-v9: export PLANNER_AIM_HEIGHT_VERBS = ["wipe"]
+eval-v9: export PLANNER_SURVEY = false
 eval-v9: $(STAMP)
 	for t in wipe_spill long_horizon; do for i in language goal; do \
 		$(V9_RUN) --inputs $$i --tasks $$t || exit 1; done; done
@@ -156,6 +157,7 @@ V9G_RUN = $(BIN)/python -m services.eval run --runs-dir results --launch --name 
 	--base-port 18000 --seeds test:20 --parallel 2
 eval-v9-grip: export PLANNER_W_GRIP = 0.05
 eval-v9-grip: export PLANNER_AIM_HEIGHT_VERBS = ["wipe","place"]
+eval-v9-grip: export PLANNER_SURVEY = false
 eval-v9-grip: $(STAMP)
 	$(V9G_RUN) --methods vlmpc-rs,vlmpc --inputs language --tasks put_in_bowl
 	$(V9G_RUN) --methods vlmpc-rs --inputs language --tasks wipe_spill
@@ -169,6 +171,7 @@ eval-v9-grip: $(STAMP)
 ## wipe_spill vlmpc-rs cells are protocol-v9-grip's (the same settings)
 V10_RUN = $(BIN)/python -m services.eval run --runs-dir results --launch --name protocol-v10 \
 	--base-port 20000 --seeds test:20 --parallel 2
+eval-v10: export PLANNER_SURVEY = false
 eval-v10: $(STAMP)
 	for i in language goal; do $(V10_RUN) --methods vlmpc --inputs $$i --tasks long_horizon \
 		|| exit 1; done

@@ -165,7 +165,7 @@ class PlannerSettings(ServiceSettings):
         'JSON list, e.g. ["pick","wipe"]',
     )
     survey: bool = Field(
-        default=False,
+        default=True,
         description="on an episode's first step, ask φC for every sub-task's sub-goal on O_0 as "
         "well (one localize call each, subtask_index forced) and keep each box with its surface "
         "height: a sub-goal hidden when its sub-task begins (the arm over the plate it must "

@@ -483,7 +483,8 @@ class VLMPC:
         c_vlm, tracked, overlays, remembered, sub_goal_z = None, None, [], False, None
         loc: LocalizeResult | None = answers["localize"].result if "localize" in answers else None
         if loc is not None:
-            if s.survey and "survey" not in ctx.state:  # the first step: O_0
+            # the first step (O_0); only a look-ahead has candidates to cost at what it finds
+            if s.survey and self.variant.look_ahead and "survey" not in ctx.state:
                 ctx.state["survey"] = await self._survey(ctx, loc, timings)
             remember_progress(loc, ctx.state)
             loc, remembered = remember_sub_goal(loc, ctx.state)

@@ -66,8 +66,10 @@ async def test_the_first_step_surveys_every_sub_goal_and_later_steps_do_not(
     again = await pc.plan(req.model_copy(update={"state": first.state}))
     assert again.state["survey"] == survey and "gateway.survey_ms" not in again.trace["timings_ms"]
     assert not again.trace["sub_goal_surveyed"]  # φC sees the peach itself
-    off = await pc.plan(req.model_copy(update={"params": SMALL}))
+    off = await pc.plan(req.model_copy(update={"params": {**SMALL, "survey": False}}))
     assert "survey" not in off.state and "gateway.survey_ms" not in off.trace["timings_ms"]
+    prior = await pc.plan(req.model_copy(update={"method": "vlmpc-prior"}))
+    assert "survey" not in prior.state  # no candidates to cost: nothing to survey for
 
 
 async def test_a_sub_goal_hidden_on_o_t_is_costed_at_its_surveyed_box_and_height(
@@ -92,7 +94,7 @@ async def test_a_sub_goal_hidden_on_o_t_is_costed_at_its_surveyed_box_and_height
     hidden = req.model_copy(
         update={"observation": env.observation.model_copy(update={"rgb": encode_png(rgb)})}
     )
-    off = await pc.plan(hidden.model_copy(update={"params": SMALL}))
+    off = await pc.plan(hidden.model_copy(update={"params": {**SMALL, "survey": False}}))
     assert off.trace["no_cost"] and not off.trace["sub_goal_surveyed"]  # nothing to rank by
     on = await pc.plan(hidden.model_copy(update={"state": {"survey": survey}}))
     assert on.trace["sub_goal_surveyed"] and not on.trace["no_cost"]
