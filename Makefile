@@ -11,7 +11,7 @@ UV     ?= $(BIN)/uv
 TORCH_INDEX_URL ?=
 PIP_TORCH := $(if $(TORCH_INDEX_URL),--extra-index-url $(TORCH_INDEX_URL))
 
-.PHONY: venv lock demo test lint stack eval eval-v3 eval-v4 eval-v5 eval-v6 eval-v7 eval-v8 eval-v9 eval-v9-grip eval-v10 compose-check clean
+.PHONY: venv lock demo test lint stack eval eval-v3 eval-v4 eval-v5 eval-v6 eval-v7 eval-v8 eval-v9 eval-v9-grip eval-v10 eval-v11 compose-check clean
 
 # the versions of the lock, hash-checked; then the project itself, without resolving anything
 $(STAMP): pyproject.toml $(LOCKS)/dev.txt
@@ -183,6 +183,20 @@ eval-v10: $(STAMP)
 	$(V10_RUN) --methods vlmpc-oracle --inputs language --tasks long_horizon
 	$(V10_RUN) --methods vlmpc-rs --inputs goal --tasks wipe_spill
 	$(REPORT) --name protocol-v10 --against protocol-v9
+
+## the survey of O_0 on by default (24 Dec 2026): the vlmpc and vlmpc-oracle cells with steps
+## where φC's sub-goal was missing (long_horizon, move_to_area; both cores: two stacks)
+V11_RUN = $(BIN)/python -m services.eval run --runs-dir results --launch --name protocol-v11 \
+	--seeds test:20 --parallel 1
+eval-v11: export PLANNER_SURVEY = true
+eval-v11: $(STAMP)
+	( for i in language goal; do for t in long_horizon move_to_area; do \
+		$(V11_RUN) --base-port 23000 --methods vlmpc --inputs $$i --tasks $$t || exit 1; \
+	done; done ) & a=$$!; \
+	for t in long_horizon move_to_area; do \
+		$(V11_RUN) --base-port 24000 --methods vlmpc-oracle --inputs language --tasks $$t \
+		|| exit 1; done; wait $$a
+	$(REPORT) --name protocol-v11 --against protocol-v10
 
 compose-check:
 	docker-compose -f docker-compose.yml config -q
