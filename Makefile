@@ -196,6 +196,8 @@ eval-v11: $(STAMP)
 	for t in long_horizon move_to_area; do \
 		$(V11_RUN) --base-port 24000 --methods vlmpc-oracle --inputs language --tasks $$t \
 		|| exit 1; done; wait $$a
+	for t in long_horizon put_in_bowl wipe_spill; do \
+		$(V11_RUN) --base-port 24000 --methods vlmpc-rs --inputs language --tasks $$t || exit 1; done
 	$(REPORT) --name protocol-v11 --against protocol-v10
 
 compose-check:
