@@ -112,6 +112,11 @@ class PlannerSettings(ServiceSettings):
     tracker_colour_weight: float = Field(
         default=0.5, ge=0, description="weight of the vocabulary colour prior in the tracker score"
     )
+    tracker_lost: Literal["origin", "last_seen"] = Field(
+        default="origin",
+        description="where the colour tracker puts a box whose colour a predicted frame no "
+        "longer shows: back at O_t's box (origin) or where it was last seen in that rollout",
+    )
     vlm_cost_target: Literal["sub_goal", "aim", "reach_aim"] = Field(
         default="sub_goal",
         description="Eq. 12's attraction: to the tracked sub-goal's centre (the paper), to "

@@ -41,6 +41,7 @@ class TrackerConfig:
     colour_weight: float = 0.5
     max_template_px: int = 12
     stride: int = 1  # colour tracker: use every stride-th pixel (4× less work at 2)
+    lost: Literal["origin", "last_seen"] = "origin"  # where a box goes once its colour is lost
 
 
 def box_colours(
@@ -123,8 +124,23 @@ def track_colour(
     c = (m.transpose(2, 3) @ uv) / mass.clamp(min=1e-6)[..., None]  # [N, T, K, 2]
     ok = (mass >= MIN_MASS_FRACTION * mass0) & (mass0 > 1e-3)
     d = torch.where(ok[..., None], c - c0, torch.zeros(()))  # [N, T, K, 2]
+    if cfg.lost == "last_seen":
+        d = hold_last_seen(d, ok)
     shift = torch.cat([d, d], dim=-1).permute(2, 0, 1, 3)  # [K, N, T, 4]
     return b[:, None, None, :] + shift
+
+
+def hold_last_seen(shift: torch.Tensor, ok: torch.Tensor) -> torch.Tensor:
+    """Shifts [N, T, K, 2] where the object is lost at τ (``ok`` [N, T, K] false) replaced by
+    the shift of the last step it was seen at, O_t's (zero) before it was seen at all.
+
+    An object pushed off the table, dropped behind another or hidden by the fingers is last
+    seen where it went, not back where O_t shows it: with ``origin`` the candidate that pushes
+    a block over the edge has it tracked at its start, the worst place (docs/planner.md)."""
+    steps = torch.arange(shift.shape[1]).view(1, -1, 1).expand_as(ok)
+    last = torch.where(ok, steps, torch.full_like(steps, -1)).cummax(dim=1).values
+    held = shift.gather(1, last.clamp(min=0)[..., None].expand_as(shift))
+    return torch.where((last >= 0)[..., None], held, torch.zeros(()))
 
 
 def _template_slice(box: torch.Tensor, size: int, limit: int, max_px: int) -> tuple[int, int]:

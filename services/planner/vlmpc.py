@@ -323,6 +323,7 @@ class VLMPC:
             max_px_per_step=s.tracker_max_px_per_step,
             colour_weight=s.tracker_colour_weight,
             stride=s.tracker_stride,
+            lost=s.tracker_lost,
         )
         tracked = track_boxes(torch.from_numpy(o_t), frames, boxes, colours, cfg)
         t1 = time.perf_counter()

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from services.planner.tracker import TrackerConfig, centres, track_boxes
+from services.planner.tracker import TrackerConfig, centres, hold_last_seen, track_boxes
 
 MAGENTA = (230, 40, 230)
 RED = (220, 35, 35)
@@ -68,3 +68,23 @@ def test_search_window_bounds_the_motion_per_step() -> None:
 def test_no_boxes_gives_an_empty_result() -> None:
     first, frames = _scene(torch.zeros(2, 2, 2, dtype=torch.int64))
     assert track_boxes(first, frames, torch.zeros(0, 4)).shape == (0, 2, 2, 4)
+
+
+@pytest.mark.parametrize(("lost", "held"), [("origin", False), ("last_seen", True)])
+def test_a_lost_box_stays_at_o_t_or_where_it_was_last_seen(lost: str, held: bool) -> None:
+    # the square moves 2 px, then 4 px, then leaves the frame (pushed off the table): erased
+    shifts = torch.tensor([[[2, 0], [4, 0], [0, 0]]])
+    first, frames = _scene(shifts)
+    frames[0, 2, 20:26, 10:16] = first[20:26, 0:6]
+    boxes = torch.tensor([[10.0, 20.0, 15.0, 25.0]])
+    cfg = TrackerConfig(method="colour", lost=lost)  # type: ignore[arg-type]
+    moved = centres(track_boxes(first, frames, boxes, [MAGENTA], cfg)[0, 0]) - centres(boxes[0])
+    assert torch.allclose(moved[:2], torch.tensor([[2.0, 0.0], [4.0, 0.0]]), atol=1e-4)
+    assert torch.allclose(moved[2], torch.tensor([4.0, 0.0]) if held else torch.zeros(2))
+
+
+def test_hold_last_seen_fills_forward_and_keeps_o_t_before_the_first_sighting() -> None:
+    shift = torch.arange(1.0, 6.0).view(1, 5, 1, 1).expand(2, 5, 1, 2).clone()
+    ok = torch.tensor([[False, True, False, False, True], [True, True, True, False, False]])
+    out = hold_last_seen(shift, ok[..., None])[..., 0, 0]
+    assert out.tolist() == [[0.0, 2.0, 2.0, 2.0, 5.0], [1.0, 2.0, 3.0, 3.0, 3.0]]
