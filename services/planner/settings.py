@@ -112,10 +112,12 @@ class PlannerSettings(ServiceSettings):
     tracker_colour_weight: float = Field(
         default=0.5, ge=0, description="weight of the vocabulary colour prior in the tracker score"
     )
-    tracker_lost: Literal["origin", "last_seen"] = Field(
+    tracker_lost: Literal["origin", "last_seen", "moved"] = Field(
         default="origin",
         description="where the colour tracker puts a box whose colour a predicted frame no "
-        "longer shows: back at O_t's box (origin) or where it was last seen in that rollout",
+        "longer shows: back at O_t's box (origin), where that rollout last showed it "
+        "(last_seen), or last_seen for the object the sub-task moves (φC's moved) and origin "
+        "for every other box (moved)",
     )
     vlm_cost_target: Literal["sub_goal", "aim", "reach_aim"] = Field(
         default="sub_goal",

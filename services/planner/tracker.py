@@ -42,6 +42,7 @@ class TrackerConfig:
     max_template_px: int = 12
     stride: int = 1  # colour tracker: use every stride-th pixel (4× less work at 2)
     lost: Literal["origin", "last_seen"] = "origin"  # where a box goes once its colour is lost
+    hold: tuple[int, ...] | None = None  # the boxes ``last_seen`` applies to (None: every box)
 
 
 def box_colours(
@@ -125,7 +126,13 @@ def track_colour(
     ok = (mass >= MIN_MASS_FRACTION * mass0) & (mass0 > 1e-3)
     d = torch.where(ok[..., None], c - c0, torch.zeros(()))  # [N, T, K, 2]
     if cfg.lost == "last_seen":
-        d = hold_last_seen(d, ok)
+        held = hold_last_seen(d, ok)
+        if cfg.hold is None:
+            d = held
+        else:
+            sel = torch.zeros(k, dtype=torch.bool)
+            sel[list(cfg.hold)] = True
+            d = torch.where(sel[:, None], held, d)
     shift = torch.cat([d, d], dim=-1).permute(2, 0, 1, 3)  # [K, N, T, 4]
     return b[:, None, None, :] + shift
 

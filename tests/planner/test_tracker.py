@@ -5,7 +5,9 @@ from __future__ import annotations
 import pytest
 import torch
 
+from services.common.schemas import Box
 from services.planner.tracker import TrackerConfig, centres, hold_last_seen, track_boxes
+from services.planner.vlmpc import VLMPC
 
 MAGENTA = (230, 40, 230)
 RED = (220, 35, 35)
@@ -88,3 +90,30 @@ def test_hold_last_seen_fills_forward_and_keeps_o_t_before_the_first_sighting() 
     ok = torch.tensor([[False, True, False, False, True], [True, True, True, False, False]])
     out = hold_last_seen(shift, ok[..., None])[..., 0, 0]
     assert out.tolist() == [[0.0, 2.0, 2.0, 2.0, 5.0], [1.0, 2.0, 3.0, 3.0, 3.0]]
+
+
+@pytest.mark.parametrize(("hold", "held"), [(None, True), ((0,), True), ((1,), False), ((), False)])
+def test_last_seen_holds_only_the_boxes_it_is_given(
+    hold: tuple[int, ...] | None, held: bool
+) -> None:
+    # box 0 is the magenta square, pushed 2, 4 px and then lost; box 1 the static red square
+    first, frames = _scene(torch.tensor([[[2, 0], [4, 0], [0, 0]]]))
+    frames[0, 2, 20:26, 10:16] = first[20:26, 0:6]
+    boxes = torch.tensor([[10.0, 20.0, 15.0, 25.0], [32.0, 30.0, 39.0, 37.0]])
+    cfg = TrackerConfig(method="colour", lost="last_seen", hold=hold)
+    out = (
+        centres(track_boxes(first, frames, boxes, [MAGENTA, RED], cfg)[:, 0])
+        - centres(boxes)[:, None]
+    )
+    assert torch.allclose(out[0, 2], torch.tensor([4.0, 0.0]) if held else torch.zeros(2))
+    assert torch.allclose(out[1], torch.zeros(3, 2), atol=1e-4)  # the red square never moved
+
+
+def test_moved_mode_holds_the_boxes_labelled_as_the_moved_object() -> None:
+    def box(label: str) -> Box:
+        return Box(x1=0, y1=0, x2=4, y2=4, label=label)
+
+    named = [(box("gripper"), "gripper"), (box("red block"), "red block"), (box("cup"), "cup")]
+    named.append((box("red block"), "red block"))
+    assert VLMPC._held(named, box("red block")) == (1, 3)
+    assert VLMPC._held(named, None) == ()
