@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import copy
+import hashlib
 import json
 import math
 import time
@@ -78,6 +79,12 @@ class Recorder:
         frames = self.env.rollout(np.asarray(actions), size=(width, height))
         self.calls.append(("oracle", np.array(actions), frames))
         return frames
+
+
+def state_digest(obs: Observation) -> str:
+    """What identifies a state across runs: its image and depth. A planner state's lead-in
+    follows the planner's settings, so two runs reach the same (task, seed, step) elsewhere."""
+    return hashlib.sha1(f"{obs.rgb}|{obs.depth}".encode()).hexdigest()[:16]
 
 
 @dataclass
@@ -227,6 +234,7 @@ class Bench:
         return {
             **row,
             "task": st.env.task_name, "seed": st.env.seed, "source": st.source, "step": st.step,
+            "state": state_digest(obs),
             "no_cost": bool(traces["model"]["no_cost"]),
             "gripper_choice": bool(np.ptp(seq[:, :, 6]) > 0),
             "vlm_model_vs_oracle": None if vm is None or vo is None else spearman(vm, vo),

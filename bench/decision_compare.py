@@ -5,10 +5,14 @@
 Per task and frame source: the mean per-state change (OTHER − BASE) of the total cost's
 Spearman ρ and of the chosen candidate's regret, with seeded bootstrap 95 % intervals
 (bench/decision_metrics.py), and how many states the pick got better or worse on. States are
-paired by (task, seed). A state where either run had no cost to rank by (φC lost the gripper
-or the sub-goal: μ_t executed) is left out; one where the ranks are undefined (a constant cost)
+paired by (task, seed) where both runs reached the same state: the same source and step and,
+where both record it, the same state digest (the image and depth). A planner state's lead-in
+follows each run's own settings, so it is often another state; records without a digest
+(before it was written) pair a planner state only where μ_t made the same true progress from
+it in both. A state where either run had no cost to rank by (φC lost the gripper or the
+sub-goal: μ_t executed) is left out; one where the ranks are undefined (a constant cost)
 counts for regret only. Runs of different states (another --seed-offset, --sources or
---from-fraction) share no pairs.
+--from-fraction) share no pairs; ``--sources expert,noisy`` keeps those sources only.
 """
 
 from __future__ import annotations
@@ -28,15 +32,29 @@ def load(path: Path) -> dict[tuple[str, int], dict[str, Any]]:
     return {(s["task"], int(s["seed"])): s for s in json.loads(path.read_text())["states"]}
 
 
+def same_state(a: dict[str, Any], b: dict[str, Any]) -> bool:
+    """Did both runs evaluate the same state (module docstring)?"""
+    if any(a.get(k) != b.get(k) for k in ("source", "step")):
+        return False
+    if a.get("state") is not None and b.get("state") is not None:
+        return bool(a["state"] == b["state"])
+    if a.get("source") != "planner":  # expert and noisy lead-ins do not depend on the planner
+        return True
+    return bool(a.get("progress_mean_candidate_m") == b.get("progress_mean_candidate_m"))
+
+
 def paired(
     base: dict[tuple[str, int], dict[str, Any]],
     other: dict[tuple[str, int], dict[str, Any]],
     sub_goal: str | None = None,
+    sources: set[str] | None = None,
 ) -> dict[str, dict[str, dict[str, Any]]]:
     """task → frames → {n, n_spearman, d_spearman(_ci95), d_regret_m, d_regret_ci95, better,
     worse}: OTHER − BASE per state, means and intervals over the states."""
     keys = [k for k in sorted(base.keys() & other.keys())
-            if (sub_goal is None or other[k].get("sub_goal") == sub_goal)
+            if same_state(base[k], other[k])
+            and (sub_goal is None or other[k].get("sub_goal") == sub_goal)
+            and (sources is None or other[k].get("source") in sources)
             and all("total" in run[k][fr] for run in (base, other) for fr in FRAMES)]  # fmt: skip
     out: dict[str, dict[str, dict[str, Any]]] = {}
     for task in sorted({k[0] for k in keys}):
@@ -85,11 +103,13 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, dict[str, Any]]]:
     ap.add_argument("base", type=Path, help="the decision benchmark's JSON (--out) to compare to")
     ap.add_argument("other", type=Path, help="a run of the same states with other settings")
     ap.add_argument("--sub-goal", default=None, help="only states whose φC sub-goal is this")
+    ap.add_argument("--sources", default=None, help="only these state sources (expert,noisy)")
     args = ap.parse_args(argv)
+    sources = None if args.sources is None else {x.strip() for x in args.sources.split(",")}
     for p in (args.base, args.other):
         if not p.is_file():
             ap.error(f"no such file: {p}")
-    result = paired(load(args.base), load(args.other), args.sub_goal)
+    result = paired(load(args.base), load(args.other), args.sub_goal, sources)
     if not result:
         ap.error("the two runs share no states (same tasks, seeds and state options?)")
     print(f"{args.other.name} against {args.base.name}, paired per state (other − base)")

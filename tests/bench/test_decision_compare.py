@@ -50,3 +50,23 @@ def test_runs_without_shared_states_are_refused(tmp_path: Path) -> None:
         main([str(a), str(b)])
     with pytest.raises(SystemExit):
         main([str(a), str(tmp_path / "missing.json")])
+
+
+def test_a_planner_state_pairs_only_where_both_runs_reached_it(tmp_path: Path) -> None:
+    def st(seed: int, source: str, state: str | None, mu_m: float, rho: float) -> dict[str, Any]:
+        rec = {**_state(seed, "spill", rho, 0.01), "source": source, "step": 5}
+        return {**rec, "progress_mean_candidate_m": mu_m, **({"state": state} if state else {})}
+
+    base = _run(tmp_path / "a.json", [st(500, "expert", None, 0.02, 0.1),
+                                      st(501, "planner", None, 0.03, 0.1),
+                                      st(502, "planner", None, 0.03, 0.1),
+                                      st(503, "planner", "d1", 0.03, 0.1),
+                                      st(504, "planner", "d2", 0.03, 0.1)])  # fmt: skip
+    other = _run(tmp_path / "b.json", [st(500, "expert", None, 0.05, 0.4),
+                                       st(501, "planner", None, 0.03, 0.4),
+                                       st(502, "planner", None, 0.04, 0.4),  # another lead-in
+                                       st(503, "planner", "d1", 0.04, 0.4),
+                                       st(504, "planner", "d3", 0.03, 0.4)])  # fmt: skip
+    # 500: an expert state is the same; 501: μ_t the same, no digest; 503: the same digest
+    assert main([str(base), str(other)])["wipe_spill"]["model"]["n"] == 3
+    assert main([str(base), str(other), "--sources", "expert"])["wipe_spill"]["model"]["n"] == 1
