@@ -196,8 +196,20 @@ eval-v11: $(STAMP)
 	for t in long_horizon move_to_area; do \
 		$(V11_RUN) --base-port 24000 --methods vlmpc-oracle --inputs language --tasks $$t \
 		|| exit 1; done; wait $$a
-	for t in long_horizon put_in_bowl wipe_spill; do \
+	for t in long_horizon put_in_bowl wipe_spill move_to_area; do \
 		$(V11_RUN) --base-port 24000 --methods vlmpc-rs --inputs language --tasks $$t || exit 1; done
+	@# the kept cells' episodes with a step that had no VLM cost (results/protocol-v11/NOTE.md),
+	@# and one episode each without such a step, which must replay step for step
+	$(V11_RUN) --base-port 25000 --methods vlmpc-oracle --inputs language --tasks wipe_spill \
+		--seeds 20000,20001
+	$(V11_RUN) --base-port 25000 --methods vlmpc-rs --inputs goal --tasks move_to_area \
+		--seeds 20000,20001,20004,20006,20008,20009,20012,20015,20017
+	$(V11_RUN) --base-port 25000 --methods vlmpc-rs --inputs goal --tasks put_in_bowl \
+		--seeds 20000,20002,20004-20008,20010,20013-20018
+	$(V11_RUN) --base-port 25000 --methods vlmpc-rs --inputs goal --tasks wipe_spill \
+		--seeds 20000-20014,20016,20018,20019
+	$(V11_RUN) --base-port 25000 --methods vlmpc-rs --inputs goal --tasks long_horizon \
+		--seeds 20000-20005,20007-20019
 	$(REPORT) --name protocol-v11 --against protocol-v10
 
 compose-check:
