@@ -41,8 +41,7 @@ class TrackerConfig:
     colour_weight: float = 0.5
     max_template_px: int = 12
     stride: int = 1  # colour tracker: use every stride-th pixel (4× less work at 2)
-    lost: Literal["origin", "last_seen"] = "origin"  # where a box goes once its colour is lost
-    hold: tuple[int, ...] | None = None  # the boxes ``last_seen`` applies to (None: every box)
+    hold: tuple[int, ...] = ()  # boxes kept where last seen once lost (the rest go back to O_t's)
 
 
 def box_colours(
@@ -125,14 +124,10 @@ def track_colour(
     c = (m.transpose(2, 3) @ uv) / mass.clamp(min=1e-6)[..., None]  # [N, T, K, 2]
     ok = (mass >= MIN_MASS_FRACTION * mass0) & (mass0 > 1e-3)
     d = torch.where(ok[..., None], c - c0, torch.zeros(()))  # [N, T, K, 2]
-    if cfg.lost == "last_seen":
-        held = hold_last_seen(d, ok)
-        if cfg.hold is None:
-            d = held
-        else:
-            sel = torch.zeros(k, dtype=torch.bool)
-            sel[list(cfg.hold)] = True
-            d = torch.where(sel[:, None], held, d)
+    if cfg.hold:
+        sel = torch.zeros(k, dtype=torch.bool)
+        sel[list(cfg.hold)] = True
+        d = torch.where(sel[:, None], hold_last_seen(d, ok), d)
     shift = torch.cat([d, d], dim=-1).permute(2, 0, 1, 3)  # [K, N, T, 4]
     return b[:, None, None, :] + shift
 

@@ -295,10 +295,13 @@ class VLMPC:
         return cs.blend_mean(mu_v, mu_sub, s.w_vlm, s.w_sub), mu_v, mu_sub
 
     @staticmethod
-    def _held(named: list[tuple[Box, str]], moved: Box | None) -> tuple[int, ...]:
-        """The tracked boxes of the object the sub-task moves (``tracker_lost: moved``): a block
-        lost over the edge is where it went, a button under the fingers where O_t shows it."""
-        if moved is None:
+    def _held(named: list[tuple[Box, str]], moved: Box | None, lost: str) -> tuple[int, ...]:
+        """The tracked boxes kept where last seen once lost (``tracker_lost``): none, all, or
+        those of the object the sub-task moves (``moved``: a block lost over the edge is where
+        it went, a button under the fingers where O_t shows it)."""
+        if lost == "last_seen":
+            return tuple(range(len(named)))
+        if lost == "origin" or moved is None:
             return ()
         return tuple(i for i, (_, label) in enumerate(named) if label == moved.label)
 
@@ -331,8 +334,7 @@ class VLMPC:
             max_px_per_step=s.tracker_max_px_per_step,
             colour_weight=s.tracker_colour_weight,
             stride=s.tracker_stride,
-            lost="origin" if s.tracker_lost == "origin" else "last_seen",
-            hold=self._held(named, loc.moved) if s.tracker_lost == "moved" else None,
+            hold=self._held(named, loc.moved, s.tracker_lost),
         )
         tracked = track_boxes(torch.from_numpy(o_t), frames, boxes, colours, cfg)
         t1 = time.perf_counter()

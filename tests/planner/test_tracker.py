@@ -79,7 +79,7 @@ def test_a_lost_box_stays_at_o_t_or_where_it_was_last_seen(lost: str, held: bool
     first, frames = _scene(shifts)
     frames[0, 2, 20:26, 10:16] = first[20:26, 0:6]
     boxes = torch.tensor([[10.0, 20.0, 15.0, 25.0]])
-    cfg = TrackerConfig(method="colour", lost=lost)  # type: ignore[arg-type]
+    cfg = TrackerConfig(method="colour", hold=(0,) if lost == "last_seen" else ())
     moved = centres(track_boxes(first, frames, boxes, [MAGENTA], cfg)[0, 0]) - centres(boxes[0])
     assert torch.allclose(moved[:2], torch.tensor([[2.0, 0.0], [4.0, 0.0]]), atol=1e-4)
     assert torch.allclose(moved[2], torch.tensor([4.0, 0.0]) if held else torch.zeros(2))
@@ -92,15 +92,15 @@ def test_hold_last_seen_fills_forward_and_keeps_o_t_before_the_first_sighting() 
     assert out.tolist() == [[0.0, 2.0, 2.0, 2.0, 5.0], [1.0, 2.0, 3.0, 3.0, 3.0]]
 
 
-@pytest.mark.parametrize(("hold", "held"), [(None, True), ((0,), True), ((1,), False), ((), False)])
-def test_last_seen_holds_only_the_boxes_it_is_given(
-    hold: tuple[int, ...] | None, held: bool
-) -> None:
+@pytest.mark.parametrize(
+    ("hold", "held"), [((0, 1), True), ((0,), True), ((1,), False), ((), False)]
+)
+def test_last_seen_holds_only_the_boxes_it_is_given(hold: tuple[int, ...], held: bool) -> None:
     # box 0 is the magenta square, pushed 2, 4 px and then lost; box 1 the static red square
     first, frames = _scene(torch.tensor([[[2, 0], [4, 0], [0, 0]]]))
     frames[0, 2, 20:26, 10:16] = first[20:26, 0:6]
     boxes = torch.tensor([[10.0, 20.0, 15.0, 25.0], [32.0, 30.0, 39.0, 37.0]])
-    cfg = TrackerConfig(method="colour", lost="last_seen", hold=hold)
+    cfg = TrackerConfig(method="colour", hold=hold)
     out = (
         centres(track_boxes(first, frames, boxes, [MAGENTA, RED], cfg)[:, 0])
         - centres(boxes)[:, None]
@@ -115,5 +115,7 @@ def test_moved_mode_holds_the_boxes_labelled_as_the_moved_object() -> None:
 
     named = [(box("gripper"), "gripper"), (box("red block"), "red block"), (box("cup"), "cup")]
     named.append((box("red block"), "red block"))
-    assert VLMPC._held(named, box("red block")) == (1, 3)
-    assert VLMPC._held(named, None) == ()
+    assert VLMPC._held(named, box("red block"), "moved") == (1, 3)
+    assert VLMPC._held(named, None, "moved") == ()
+    assert VLMPC._held(named, box("red block"), "origin") == ()
+    assert VLMPC._held(named, None, "last_seen") == (0, 1, 2, 3)
