@@ -146,6 +146,26 @@ class PlannerSettings(ServiceSettings):
         "colour left in its box on the predicted frame) × its extent "
         "(services/planner/mess_cost.py); 0: the paper's Eq. 12",
     )
+    w_sweep: float = Field(
+        default=0.0,
+        ge=0,
+        description="weight of a sweep term in wipe sub-tasks (world space): Σ_τ (fraction of "
+        "the spill O_t shows that the fingertips' commanded path has not yet passed over with "
+        "the tool down) × the spill's extent (services/planner/mess_cost.py); 0: the paper's "
+        "Eq. 12",
+    )
+    sweep_radius_m: float = Field(
+        default=0.05,
+        gt=0,
+        description="sweep term: a spill point within this of the fingertips' path "
+        "(horizontally) is swept by the tool they hold",
+    )
+    sweep_contact_m: float = Field(
+        default=0.01,
+        ge=0,
+        description="sweep term: the tool is down (sweeps) with the fingertips at most this "
+        "far above the wipe's height (φC's 3-D aim; the spill's surface without one)",
+    )
     w_grip: float = Field(
         default=0.05,
         ge=0,

@@ -350,6 +350,8 @@ class VLMPC:
             )
         if cost is None:
             cost, world = self._image_cost(loc, ctx, c, sx, sy, moved is not None), False
+        if wiping and world and s.w_sweep > 0:
+            cost = cost + s.w_sweep * self._sweep_cost(loc, ctx, seq, colours[1], sub_goal_z)
         if wiping and s.w_wipe > 0:
             first = torch.from_numpy(o_t)  # the vocabulary's colour, else the box's median
             colour = tuple(box_colours(first, boxes[1:2], colours[1:2])[0].tolist())
@@ -359,6 +361,34 @@ class VLMPC:
         timings["tracking_ms"] = (t1 - t0) * 1000.0
         timings["vlm_cost_ms"] = (time.perf_counter() - t1) * 1000.0
         return cost, tracked
+
+    def _sweep_cost(
+        self,
+        loc: LocalizeResult,
+        ctx: EpisodeContext,
+        seq: torch.Tensor,
+        colour: tuple[float, float, float] | None,
+        sub_goal_z: float | None,
+    ) -> torch.Tensor:
+        """The sweep term (``w_sweep``, services/planner/mess_cost.py) on O_t at its own size:
+        Σ_τ (fraction of the spill not yet swept) × its extent, in metres."""
+        s, box = self.settings, loc.sub_goal
+        assert box is not None
+        z = sub_goal_z
+        if z is None:
+            z = float(wc.surface_heights(np.array([[box.x1, box.y1, box.x2, box.y2]]),
+                                         ctx.depth, ctx.camera)[0])  # fmt: skip
+        if colour is None:  # the box's median colour on O_t
+            first = torch.from_numpy(np.ascontiguousarray(ctx.rgb))
+            rows = torch.tensor([[box.x1, box.y1, box.x2, box.y2]], dtype=torch.float32)
+            colour = tuple(box_colours(first, rows, [None])[0].tolist())
+        points, weights = mess_cost.wet_points(ctx.rgb, box, colour, ctx.camera, z)
+        height = self._aim_height(loc)
+        contact = (z if height is None else height) + s.sweep_contact_m
+        e_t = torch.tensor(ctx.observation.ee_pose.position_m, dtype=torch.float32)
+        path = wc.fingertip_path(np.asarray(ctx.observation.ee_pose.position_m), seq)
+        left = mess_cost.swept_left(e_t, path, points, weights, s.sweep_radius_m, contact)
+        return mess_cost.wipe_cost(left, self._extent(box, ctx, 1.0, 1.0, True))
 
     @staticmethod
     def _extent(box: Box, ctx: EpisodeContext, sx: float, sy: float, world: bool) -> float:

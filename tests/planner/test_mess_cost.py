@@ -11,9 +11,11 @@ import torch
 from services.common.gateway_api import LocalizeResult, SubTask
 from services.common.schemas import Box
 from services.planner import mess_cost
+from services.planner import world_cost as wc
 from services.planner.base import make_planner
 from services.planner.settings import PlannerSettings
 from tests.planner.test_world_cost import (
+    CAMERA,
     GREY,
     HAND_M,
     MAGENTA,
@@ -134,3 +136,52 @@ def test_a_fixed_spill_leaves_the_mirrored_sweeps_tied() -> None:
     assert fixed[0] == pytest.approx(fixed[1], abs=1e-3)
     both = _costs("wipe", mess_fixed=True, w_wipe=1.0)
     assert both[1] - both[0] == pytest.approx(3.5 * np.hypot(*(2 * HALF_M)), rel=0.1)
+
+
+def test_swept_left_counts_what_the_path_passes_over_with_the_tool_down() -> None:
+    """Points every 1 cm along y; the fingertips sweep +y 2 cm a step from y = 0: a point is
+    swept once within 1 cm of the path, and stays swept."""
+    points = torch.stack([torch.zeros(11), torch.linspace(0.0, 0.10, 11)], dim=-1)
+    weights = torch.ones(11)
+    e_t = torch.tensor([0.0, 0.0, 0.01])
+    path = torch.zeros((3, 3, 3))
+    path[:, :, 1] = torch.tensor([0.02, 0.04, 0.06])
+    path[0, :, 2] = 0.01  # down throughout
+    path[1, :, 2] = 0.05  # held high: sweeps nothing
+    path[2, :, 2] = torch.tensor([0.05, 0.01, 0.01])  # comes down at the end of step 2
+    left = mess_cost.swept_left(e_t, path, points, weights, 0.0101, 0.02)
+    # down: y ≤ 0.03, ≤ 0.05, ≤ 0.07 swept; step 2 coming down sweeps only around y = 0.04
+    assert left[0].tolist() == pytest.approx([7 / 11, 5 / 11, 3 / 11])
+    assert left[1].tolist() == pytest.approx([1.0, 1.0, 1.0])
+    assert left[2].tolist() == pytest.approx([1.0, 8 / 11, 6 / 11])
+    nothing = mess_cost.swept_left(e_t, path, points[:0], weights[:0], 0.01, 0.02)
+    assert nothing.tolist() == [[1.0] * 3] * 3
+
+
+def _half_wet_sweeps(**settings: Any) -> list[float]:
+    """O_t shows only the y > 0 half of the spill wet; the fingertips, at the spill's centre
+    with the towel down, sweep +y (A, over what is wet) or −y (B, over what is wiped)."""
+    loc, ctx, o_t, frames, seq = _wipe_candidates("wipe")
+    x1, y1, x2, y2 = (round(v) for v in _spill_box())
+    vv, uu = np.mgrid[y1 : y2 + 1, x1 : x2 + 1]
+    uv = torch.from_numpy(np.stack([uu, vv], axis=-1).astype(np.float64))
+    world = wc.lift(CAMERA, uv, torch.zeros(uv.shape[:2])).numpy()
+    wet = world[..., 1] > 0
+    patch = o_t[y1 : y2 + 1, x1 : x2 + 1]
+    patch[~wet & np.all(patch == CYAN, axis=-1)] = GREY
+    frames = torch.from_numpy(np.broadcast_to(o_t, frames.shape).copy())  # a still prediction
+    planner: Any = make_planner("vlmpc", PlannerSettings(mess_fixed=True, **settings))
+    cost, _ = planner._vlm_cost(loc, ctx, o_t, frames, seq, {})
+    return list(cost.tolist())
+
+
+def test_the_sweep_term_prefers_the_sweep_over_what_is_still_wet() -> None:
+    """Eq. 12 with the spill held where O_t shows it cannot tell the mirrored sweeps apart; the
+    sweep term ranks the one over the wet half first, by most of the spill's extent a step."""
+    plain = _half_wet_sweeps()
+    assert plain[0] == pytest.approx(plain[1], abs=1e-3)
+    swept = _half_wet_sweeps(w_sweep=1.0)
+    assert swept[0] < swept[1] - 0.5 * np.hypot(*(2 * HALF_M))
+    high = _half_wet_sweeps(w_sweep=1.0, sweep_contact_m=0.0)  # the towel held above it
+    assert high[0] == pytest.approx(high[1], abs=1e-3)
+    assert _costs("reach", w_sweep=1.0) == pytest.approx(_costs("reach"))
