@@ -98,10 +98,20 @@ class State:
     planner_state: dict[str, Any]
 
 
+def parse_param(kv: str) -> tuple[str, Any]:
+    """``K=V`` → (K, V), V decoded as JSON where it is JSON (a list such as
+    ``aim_height_verbs=["pick","wipe"]``), else the text as written (``tracker_lost=moved``)."""
+    k, v = kv.split("=", 1)
+    try:
+        return k, json.loads(v)
+    except json.JSONDecodeError:
+        return k, v
+
+
 class Bench:
     def __init__(self, args: argparse.Namespace, clients: Clients, rec: Recorder) -> None:
         self.args, self.clients, self.rec = args, clients, rec
-        params = dict(kv.split("=", 1) for kv in args.param)
+        params = dict(parse_param(kv) for kv in args.param)
         self.settings = PlannerSettings(num_samples=args.n, horizon=args.t, **params)
         self.model = make_planner("vlmpc", self.settings)
         self.oracle = make_planner("vlmpc-oracle", self.settings)
@@ -369,7 +379,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--quick", action="store_true", help="1 state per task, N=8, T=3")
     ap.add_argument(
         "--param", action="append", default=[], metavar="K=V",
-        help="a planner setting for both planners (e.g. vlm_cost_target=aim); repeatable",
+        help="a planner setting for both planners (e.g. vlm_cost_target=aim; a JSON value is "
+        "decoded: aim_height_verbs=[\"pick\"]); repeatable",
     )  # fmt: skip
     ap.add_argument(
         "--selections", default=SELECTIONS,

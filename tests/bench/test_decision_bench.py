@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench.decision_bench import SELECTIONS, Bench, main
+from bench.decision_bench import SELECTIONS, Bench, main, parse_param
 from bench.decision_metrics import (
     mean_ci95,
     rank_agreement,
@@ -153,3 +153,11 @@ def test_states_can_come_from_chosen_sources_and_late_in_the_rollout(tmp_path: P
         main([*args, "--from-fraction", "1.0"])
     with pytest.raises(SystemExit):
         main(["--quick", "--sources", "human"])
+
+
+def test_a_param_value_is_decoded_as_json_where_it_is_json() -> None:
+    assert parse_param('aim_height_verbs=["pick","wipe"]') == ("aim_height_verbs", ["pick", "wipe"])
+    assert parse_param("w_sweep=1") == ("w_sweep", 1)
+    assert parse_param("mess_fixed=true") == ("mess_fixed", True)
+    assert parse_param("tracker_lost=moved") == ("tracker_lost", "moved")
+    assert parse_param("vlm_cost_target=a=b") == ("vlm_cost_target", "a=b")
