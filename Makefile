@@ -11,7 +11,7 @@ UV     ?= $(BIN)/uv
 TORCH_INDEX_URL ?=
 PIP_TORCH := $(if $(TORCH_INDEX_URL),--extra-index-url $(TORCH_INDEX_URL))
 
-.PHONY: venv lock demo test lint stack eval eval-v3 eval-v4 eval-v5 eval-v6 eval-v7 eval-v8 eval-v9 eval-v9-grip eval-v10 eval-v11 compose-check clean
+.PHONY: venv lock demo test lint stack eval eval-v3 eval-v4 eval-v5 eval-v6 eval-v7 eval-v8 eval-v9 eval-v9-grip eval-v10 eval-v11 eval-v12 compose-check clean
 
 # the versions of the lock, hash-checked; then the project itself, without resolving anything
 $(STAMP): pyproject.toml $(LOCKS)/dev.txt
@@ -211,6 +211,20 @@ eval-v11: $(STAMP)
 	$(V11_RUN) --base-port 25000 --methods vlmpc-rs --inputs goal --tasks long_horizon \
 		--seeds 20000-20005,20007-20019
 	$(REPORT) --name protocol-v11 --against protocol-v10
+
+## the sweep term, opt-in (PLANNER_W_SWEEP, 24 Dec 2026): wipe_spill's vlmpc and vlmpc-oracle
+## and long_horizon's vlmpc, language input; protocol-v12-sweep from 37de376 (a 5 cm reach),
+## protocol-v12-reach from 4a1b325 on (the reach bounded by the nearest wet point seen)
+V12_RUN = $(BIN)/python -m services.eval run --runs-dir results --launch --seeds test:20 \
+	--parallel 1 --inputs language
+eval-v12: export PLANNER_W_SWEEP = 1
+eval-v12: export PLANNER_MESS_FIXED = true
+eval-v12: $(STAMP)
+	( $(V12_RUN) --name protocol-v12-reach --base-port 26000 --methods vlmpc \
+		--tasks long_horizon ) & a=$$!; \
+	$(V12_RUN) --name protocol-v12-reach --base-port 27000 --methods vlmpc --tasks wipe_spill \
+		&& wait $$a
+	$(REPORT) --name protocol-v12-reach --against protocol-v9
 
 compose-check:
 	docker-compose -f docker-compose.yml config -q
