@@ -25,7 +25,6 @@ from services.planner.tracker import Colour, colour_mass
 
 GROW_PX = 1.0  # the box on O_t, grown by this: a spill's edge pixels are mixed with the table
 MAX_POINTS = 256  # of the mess on O_t, for the sweep term: its pixels strided to at most these
-MIN_REACH_M = 0.005  # the sweep's reach, however close O_t shows the mess to the fingertips
 
 
 def remaining(
@@ -98,7 +97,7 @@ def swept_left(
     """Fraction of the mess left after each step of the fingertips' commanded ``path``
     [N, T, 3] from ``e_t`` [3] → [N, T].
 
-    A point is swept once the fingertips pass closer than ``radius_m`` to it horizontally (the tool
+    A point is swept once the fingertips pass within ``radius_m`` of it horizontally (the tool
     they hold) at or below ``contact_z_m`` (the tool on the table): along each step's segment
     where both its ends are down, at the step's end where only that is. 1 where there is
     nothing to sweep (no preference)."""
@@ -113,27 +112,6 @@ def swept_left(
     length2 = (seg * seg).sum(-1, keepdim=True).clamp(min=1e-12)
     along = ((rel * seg[:, :, None]).sum(-1) / length2).clamp(0.0, 1.0)
     gap = rel - along[..., None] * seg[:, :, None]
-    hit = (gap.pow(2).sum(-1) < radius_m**2) & down[..., None]
+    hit = (gap.pow(2).sum(-1) <= radius_m**2) & down[..., None]
     swept = torch.cummax(hit.to(torch.float32), dim=1).values  # once swept, it stays wiped
     return 1.0 - (swept * weights).sum(-1) / weights.sum()
-
-
-def reach_m(
-    e_t: torch.Tensor,
-    points: torch.Tensor,
-    weights: torch.Tensor,
-    radius_m: float,
-    contact_z_m: float,
-) -> float:
-    """How far from the fingertips ``e_t`` the held tool sweeps: ``radius_m``, or less where O_t
-    shows it so. With the tool down on O_t, a wet point within its reach would have been wiped
-    already, so it reaches no further than the nearest point of the mess still seen (clearly
-    its colour: weight over 0.5). Without that bound, a hand held still beside what is left of
-    the spill sweeps all of it in the cost and none of it in the world, and standing still wins."""
-    if float(e_t[2]) > contact_z_m or points.shape[0] == 0:
-        return radius_m
-    clear = points[weights > 0.5]
-    if clear.shape[0] == 0:
-        return radius_m
-    nearest = float(torch.linalg.vector_norm(clear - e_t[:2], dim=-1).min())
-    return max(MIN_REACH_M, min(radius_m, nearest))

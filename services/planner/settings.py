@@ -158,8 +158,7 @@ class PlannerSettings(ServiceSettings):
         default=0.05,
         gt=0,
         description="sweep term: a spill point within this of the fingertips' path "
-        "(horizontally) is swept by the tool they hold; less where O_t shows a point of the "
-        "spill nearer the fingertips with the tool down (it would have been wiped)",
+        "(horizontally) is swept by the tool they hold",
     )
     sweep_contact_m: float = Field(
         default=0.01,

@@ -387,8 +387,7 @@ class VLMPC:
         contact = (z if height is None else height) + s.sweep_contact_m
         e_t = torch.tensor(ctx.observation.ee_pose.position_m, dtype=torch.float32)
         path = wc.fingertip_path(np.asarray(ctx.observation.ee_pose.position_m), seq)
-        reach = mess_cost.reach_m(e_t, points, weights, s.sweep_radius_m, contact)
-        left = mess_cost.swept_left(e_t, path, points, weights, reach, contact)
+        left = mess_cost.swept_left(e_t, path, points, weights, s.sweep_radius_m, contact)
         return mess_cost.wipe_cost(left, self._extent(box, ctx, 1.0, 1.0, True))
 
     @staticmethod

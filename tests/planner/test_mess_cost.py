@@ -159,15 +159,14 @@ def test_swept_left_counts_what_the_path_passes_over_with_the_tool_down() -> Non
 
 
 def _half_wet_sweeps(**settings: Any) -> list[float]:
-    """O_t shows the spill wet only beyond y = 2 cm (the towel, down at the spill's centre, has
-    wiped the middle); the fingertips sweep +y (A, over what is wet) or −y (B, over what is
-    wiped)."""
+    """O_t shows only the y > 0 half of the spill wet; the fingertips, at the spill's centre
+    with the towel down, sweep +y (A, over what is wet) or −y (B, over what is wiped)."""
     loc, ctx, o_t, frames, seq = _wipe_candidates("wipe")
     x1, y1, x2, y2 = (round(v) for v in _spill_box())
     vv, uu = np.mgrid[y1 : y2 + 1, x1 : x2 + 1]
     uv = torch.from_numpy(np.stack([uu, vv], axis=-1).astype(np.float64))
     world = wc.lift(CAMERA, uv, torch.zeros(uv.shape[:2])).numpy()
-    wet = world[..., 1] > 0.02
+    wet = world[..., 1] > 0
     patch = o_t[y1 : y2 + 1, x1 : x2 + 1]
     patch[~wet & np.all(patch == CYAN, axis=-1)] = GREY
     frames = torch.from_numpy(np.broadcast_to(o_t, frames.shape).copy())  # a still prediction
@@ -186,20 +185,3 @@ def test_the_sweep_term_prefers_the_sweep_over_what_is_still_wet() -> None:
     high = _half_wet_sweeps(w_sweep=1.0, sweep_contact_m=0.0)  # the towel held above it
     assert high[0] == pytest.approx(high[1], abs=1e-3)
     assert _costs("reach", w_sweep=1.0) == pytest.approx(_costs("reach"))
-
-
-def test_the_reach_is_no_further_than_the_nearest_wet_point_seen_with_the_tool_down() -> None:
-    points = torch.tensor([[0.0, 0.02], [0.0, 0.06]])
-    weights = torch.tensor([1.0, 1.0])
-    down, up = torch.tensor([0.0, 0.0, 0.01]), torch.tensor([0.0, 0.0, 0.05])
-    assert mess_cost.reach_m(down, points, weights, 0.05, 0.02) == pytest.approx(0.02)
-    assert mess_cost.reach_m(up, points, weights, 0.05, 0.02) == 0.05  # held up: no evidence
-    faint = torch.tensor([0.3, 1.0])  # a mixed edge pixel does not bound it
-    assert mess_cost.reach_m(down, points, faint, 0.05, 0.02) == pytest.approx(0.05)
-    assert mess_cost.reach_m(down, points[:0], weights[:0], 0.05, 0.02) == 0.05
-    # standing still beside it sweeps nothing; coming 1 cm closer sweeps the near point
-    still = torch.zeros((2, 1, 3)) + down
-    still[1, 0, 1] = 0.011
-    reach = mess_cost.reach_m(down, points, weights, 0.05, 0.02)
-    left = mess_cost.swept_left(down, still, points, weights, reach, 0.02)
-    assert left[:, 0].tolist() == pytest.approx([1.0, 0.5])
