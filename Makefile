@@ -213,18 +213,16 @@ eval-v11: $(STAMP)
 	$(REPORT) --name protocol-v11 --against protocol-v10
 
 ## the sweep term, opt-in (PLANNER_W_SWEEP, 24 Dec 2026): wipe_spill's vlmpc and vlmpc-oracle
-## and long_horizon's vlmpc, language input; protocol-v12-sweep from 37de376 (a 5 cm reach),
-## protocol-v12-reach from 4a1b325 on (the reach bounded by the nearest wet point seen)
-V12_RUN = $(BIN)/python -m services.eval run --runs-dir results --launch --seeds test:20 \
-	--parallel 1 --inputs language
+## and long_horizon's vlmpc, language input (results/protocol-v12-sweep; both cores: two stacks)
+V12_RUN = $(BIN)/python -m services.eval run --runs-dir results --launch --name protocol-v12-sweep \
+	--seeds test:20 --parallel 1 --inputs language
 eval-v12: export PLANNER_W_SWEEP = 1
 eval-v12: export PLANNER_MESS_FIXED = true
 eval-v12: $(STAMP)
-	( $(V12_RUN) --name protocol-v12-reach --base-port 26000 --methods vlmpc \
-		--tasks long_horizon ) & a=$$!; \
-	$(V12_RUN) --name protocol-v12-reach --base-port 27000 --methods vlmpc --tasks wipe_spill \
-		&& wait $$a
-	$(REPORT) --name protocol-v12-reach --against protocol-v9
+	( $(V12_RUN) --base-port 26000 --methods vlmpc --tasks wipe_spill && \
+	  $(V12_RUN) --base-port 26000 --methods vlmpc --tasks long_horizon ) & a=$$!; \
+	$(V12_RUN) --base-port 27000 --methods vlmpc-oracle --tasks wipe_spill && wait $$a
+	$(REPORT) --name protocol-v12-sweep --against protocol-v9
 
 compose-check:
 	docker-compose -f docker-compose.yml config -q
