@@ -27,6 +27,13 @@ GROW_PX = 1.0  # the box on O_t, grown by this: a spill's edge pixels are mixed 
 MAX_POINTS = 256  # of the mess on O_t, for the sweep term: its pixels strided to at most these
 
 
+def _grown(x1: float, y1: float, x2: float, y2: float, h: int, w: int) -> tuple[int, ...]:
+    """A box grown by GROW_PX and clipped to an h × w image → (u0, u1, v0, v1), end exclusive."""
+    u0, u1 = int(max(0, x1 - GROW_PX)), int(min(w, x2 + GROW_PX + 1))
+    v0, v1 = int(max(0, y1 - GROW_PX)), int(min(h, y2 + GROW_PX + 1))
+    return u0, u1, v0, v1
+
+
 def remaining(
     o_t: torch.Tensor, frames: torch.Tensor, box: torch.Tensor, colour: Colour
 ) -> torch.Tensor:
@@ -34,10 +41,7 @@ def remaining(
 
     ``o_t`` [H, W, 3] and ``frames`` [N, T, H, W, 3] uint8, ``box`` [4] in their pixels. 1 where
     O_t shows none of the colour (nothing to measure: no preference)."""
-    h, w = o_t.shape[:2]
-    x1, y1, x2, y2 = box.tolist()
-    u0, u1 = int(max(0, x1 - GROW_PX)), int(min(w, x2 + GROW_PX + 1))
-    v0, v1 = int(max(0, y1 - GROW_PX)), int(min(h, y2 + GROW_PX + 1))
+    u0, u1, v0, v1 = _grown(*box.tolist(), *o_t.shape[:2])
     if u1 <= u0 or v1 <= v0:
         return torch.ones(frames.shape[:2])
     rgb = torch.tensor([colour])
@@ -67,9 +71,7 @@ def wet_points(
     Every pixel of ``rgb`` (O_t at its own size, ``camera`` its camera) inside the box with the
     mess's colour, lifted to the plane at the mess's surface height ``z``, weighted by how
     close its colour is; strided to at most ``max_points``. Empty where O_t shows none."""
-    h, w = rgb.shape[:2]
-    u0, u1 = int(max(0, box.x1 - GROW_PX)), int(min(w, box.x2 + GROW_PX + 1))
-    v0, v1 = int(max(0, box.y1 - GROW_PX)), int(min(h, box.y2 + GROW_PX + 1))
+    u0, u1, v0, v1 = _grown(box.x1, box.y1, box.x2, box.y2, *rgb.shape[:2])
     if u1 <= u0 or v1 <= v0:
         return torch.zeros((0, 2)), torch.zeros(0)
     st = max(1, int(np.ceil(np.sqrt((u1 - u0) * (v1 - v0) / max_points))))

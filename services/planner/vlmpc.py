@@ -374,33 +374,35 @@ class VLMPC:
         Σ_τ (fraction of the spill not yet swept) × its extent, in metres."""
         s, box = self.settings, loc.sub_goal
         assert box is not None
-        z = sub_goal_z
-        if z is None:
-            z = float(wc.surface_heights(np.array([[box.x1, box.y1, box.x2, box.y2]]),
-                                         ctx.depth, ctx.camera)[0])  # fmt: skip
-        if colour is None:  # the box's median colour on O_t
-            first = torch.from_numpy(np.ascontiguousarray(ctx.rgb))
-            rows = torch.tensor([[box.x1, box.y1, box.x2, box.y2]], dtype=torch.float32)
-            colour = tuple(box_colours(first, rows, [None])[0].tolist())
-        points, weights = mess_cost.wet_points(ctx.rgb, box, colour, ctx.camera, z)
+        corners = [[box.x1, box.y1, box.x2, box.y2]]
+        z_seen = float(wc.surface_heights(np.array(corners), ctx.depth, ctx.camera)[0])
+        z = z_seen if sub_goal_z is None else sub_goal_z
+        rgb = torch.from_numpy(np.ascontiguousarray(ctx.rgb))  # the vocabulary's, else the median
+        known = tuple(box_colours(rgb, torch.tensor(corners), [colour])[0].tolist())
+        points, weights = mess_cost.wet_points(ctx.rgb, box, known, ctx.camera, z)
         height = self._aim_height(loc)
         contact = (z if height is None else height) + s.sweep_contact_m
-        e_t = torch.tensor(ctx.observation.ee_pose.position_m, dtype=torch.float32)
-        path = wc.fingertip_path(np.asarray(ctx.observation.ee_pose.position_m), seq)
-        left = mess_cost.swept_left(e_t, path, points, weights, s.sweep_radius_m, contact)
-        return mess_cost.wipe_cost(left, self._extent(box, ctx, 1.0, 1.0, True))
+        ee = np.asarray(ctx.observation.ee_pose.position_m, np.float64)
+        path = wc.fingertip_path(ee, seq)
+        left = mess_cost.swept_left(torch.as_tensor(ee, dtype=torch.float32), path, points,
+                                    weights, s.sweep_radius_m, contact)  # fmt: skip
+        return mess_cost.wipe_cost(left, self._extent(box, ctx, 1.0, 1.0, True, z_seen))
 
     @staticmethod
-    def _extent(box: Box, ctx: EpisodeContext, sx: float, sy: float, world: bool) -> float:
+    def _extent(
+        box: Box, ctx: EpisodeContext, sx: float, sy: float, world: bool, z: float | None = None
+    ) -> float:
         """A box's diagonal in the units of Eq. 12: pixels at image_size, or metres at its
-        surface on O_t in world space."""
+        surface on O_t in world space (``z``: that surface's height, where already known)."""
         x1, y1, x2, y2 = scale_box(box, sx, sy)
         diag = float(np.hypot(x2 - x1, y2 - y1))
         if not world:
             return diag
-        z = wc.surface_heights(np.array([[box.x1, box.y1, box.x2, box.y2]]), ctx.depth, ctx.camera)
+        if z is None:
+            corners = np.array([[box.x1, box.y1, box.x2, box.y2]])
+            z = float(wc.surface_heights(corners, ctx.depth, ctx.camera)[0])
         cam = ctx.camera.scaled(sx, sy)
-        return diag * wc.metres_per_pixel(cam, VLMPC._surface_centre(box, cam, sx, sy, z[0]))
+        return diag * wc.metres_per_pixel(cam, VLMPC._surface_centre(box, cam, sx, sy, z))
 
     @staticmethod
     def _surface_centre(box: Box, cam: Camera, sx: float, sy: float, z: float) -> np.ndarray:
