@@ -130,13 +130,7 @@ class EpisodeStore:
         url, sim, created = await self._new_env(pool, req)
         limits = created.limits
         settings = settings.model_copy(
-            update={
-                "max_step_m": limits.max_step_m,
-                "max_rot_rad": limits.max_rot_rad,
-                "workspace_min_m": tuple(limits.workspace_min_m),
-                "workspace_max_m": tuple(limits.workspace_max_m),
-                "max_reach_m": limits.max_reach_m,
-            }
+            update={"max_step_m": limits.max_step_m, "max_rot_rad": limits.max_rot_rad}
         )
         planner = make_planner(req.method, settings)
         record = created.task

@@ -100,15 +100,6 @@ class PlannerSettings(ServiceSettings):
     include_mean_candidate: bool = Field(default=True, description="candidate 0 = μ_t itself")
     max_step_m: float = Field(default=0.05, gt=0, description="per-step translation limit")
     max_rot_rad: float = Field(default=0.25, gt=0, description="per-step rotation limit")
-    workspace_min_m: tuple[float, float, float] = Field(
-        default=(0.25, -0.45, 0.005), description="the sim's end-effector box, lower corner"
-    )
-    workspace_max_m: tuple[float, float, float] = Field(
-        default=(0.85, 0.45, 0.4), description="the sim's end-effector box, upper corner"
-    )
-    max_reach_m: float = Field(
-        default=0.78, gt=0, description="the sim's horizontal reach from the robot's base"
-    )
 
     # prediction and costs (Eqs. 7-15)
     image_size: int = Field(default=64, ge=16, le=256, description="predictor frame side, px")
@@ -141,12 +132,6 @@ class PlannerSettings(ServiceSettings):
         "commanded path against the tracked objects lifted to their surface height "
         "(services/planner/world_cost.py; ranks candidates better on the decision benchmark), "
         "or between tracked box centres on the image (the paper)",
-    )
-    path_clip: bool = Field(
-        default=False,
-        description="world space: the fingertips' commanded path is clipped step by step to "
-        "the sim's workspace box and reach, as the sim clips its target (a descent stops at "
-        "the floor); false: the unclipped sum of the candidate's translations",
     )
     w_moved: float = Field(
         default=0.0,

@@ -383,7 +383,7 @@ class VLMPC:
         height = self._aim_height(loc)
         contact = (z if height is None else height) + s.sweep_contact_m
         ee = np.asarray(ctx.observation.ee_pose.position_m, np.float64)
-        path = wc.fingertip_path(ee, seq, self._bounds())
+        path = wc.fingertip_path(ee, seq)
         left = mess_cost.swept_left(torch.as_tensor(ee, dtype=torch.float32), path, points,
                                     weights, s.sweep_radius_m, contact)  # fmt: skip
         return mess_cost.wipe_cost(left, self._extent(box, ctx, 1.0, 1.0, True, z_seen))
@@ -416,13 +416,6 @@ class VLMPC:
         target = self.settings.vlm_cost_target
         reaching = loc.subtask is not None and loc.subtask.verb == "reach"
         return target == "aim" or (target == "reach_aim" and reaching)
-
-    def _bounds(self) -> wc.Workspace | None:
-        """Where the sim keeps the commanded fingertips, if the path is clipped to it."""
-        s = self.settings
-        if not s.path_clip:
-            return None
-        return wc.Workspace(s.workspace_min_m, s.workspace_max_m, s.max_reach_m)
 
     def _aim_height(self, loc: LocalizeResult) -> float | None:
         """The height of φC's aim where Eq. 12 draws the fingertips to it (``aim_height_verbs``)."""
@@ -483,8 +476,7 @@ class VLMPC:
             return None
         cam = ctx.camera.scaled(sx, sy)
         lifted = [wc.lift(cam, c[k + 1], torch.tensor(float(zk))) for k, zk in enumerate(z)]
-        ee = wc.fingertip_path(np.asarray(ctx.observation.ee_pose.position_m), seq,
-                               self._bounds())  # fmt: skip
+        ee = wc.fingertip_path(np.asarray(ctx.observation.ee_pose.position_m), seq)
         last = len(z) - 1 if with_moved else len(z)
         others = [lifted[k] for k in range(1, last) if np.isfinite(z[k])]
         interference = torch.stack(others, dim=2) if others else None

@@ -15,8 +15,6 @@ push_button and push_off_table) where true progress does not care (about 0). Her
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import torch
 
@@ -63,38 +61,11 @@ def lift(camera: Camera, uv: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
     return (origin + t[..., None] * rays).to(torch.float32)
 
 
-@dataclass(frozen=True)
-class Workspace:
-    """The box and the horizontal reach the sim keeps its commanded fingertip position in
-    (``ActionLimits.workspace_min_m`` / ``workspace_max_m`` / ``max_reach_m``)."""
-
-    lo: tuple[float, float, float]
-    hi: tuple[float, float, float]
-    reach_m: float
-
-
-def fingertip_path(
-    ee_m: np.ndarray, seq: torch.Tensor, bounds: Workspace | None = None
-) -> torch.Tensor:
+def fingertip_path(ee_m: np.ndarray, seq: torch.Tensor) -> torch.Tensor:
     """e_τ for τ = 1..T: the fingertips' commanded positions [N, T, 3] from e_t and the
-    candidates' translations ``seq[..., :3]`` (already clipped to the step limit).
-
-    With ``bounds`` each step is clipped as the sim clips its target, e_τ = clip(e_{τ-1} + Δp_τ):
-    a descent stops at the floor and goes no further, so a candidate that pushes down harder
-    is not "closer" to what lies on the table."""
+    candidates' translations ``seq[..., :3]`` (already clipped to the step limit)."""
     ee = torch.as_tensor(np.asarray(ee_m, np.float64), dtype=torch.float32)
-    steps = seq[..., :3]
-    if bounds is None:
-        return ee + torch.cumsum(steps, dim=1)
-    lo, hi = torch.tensor(bounds.lo), torch.tensor(bounds.hi)
-    point, path = ee.expand(steps.shape[0], 3), []
-    for tau in range(steps.shape[1]):  # T steps; each clip depends on the one before
-        point = torch.minimum(torch.maximum(point + steps[:, tau], lo), hi)
-        radial = torch.linalg.vector_norm(point[:, :2], dim=-1, keepdim=True)
-        scale = torch.clamp(bounds.reach_m / radial.clamp_min(1e-9), max=1.0)
-        point = torch.cat([point[:, :2] * scale, point[:, 2:]], dim=-1)
-        path.append(point)
-    return torch.stack(path, dim=1)
+    return ee + torch.cumsum(seq[..., :3], dim=1)
 
 
 def metres_per_pixel(camera: Camera, point_m: np.ndarray) -> float:

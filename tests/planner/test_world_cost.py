@@ -77,43 +77,6 @@ def test_the_fingertips_path_is_the_sum_of_the_commanded_translations() -> None:
     assert path[0, :, 0].tolist() == pytest.approx([0.4] * 3)
 
 
-BOUNDS = wc.Workspace(lo=(0.25, -0.45, 0.005), hi=(0.85, 0.45, 0.4), reach_m=0.78)
-
-
-def test_a_clipped_path_stops_at_the_floor_and_goes_on_from_there() -> None:
-    """Down 3 cm a step from 5 cm above the floor, then up 1 cm: the sim holds the target at
-    its floor, so the rise starts from there (not from 4 cm under the table)."""
-    seq = torch.zeros((1, 4, 7))
-    seq[0, :3, 2], seq[0, 3, 2] = -0.03, 0.01
-    ee = np.array([0.5, 0.0, 0.055])
-    free = wc.fingertip_path(ee, seq)
-    held = wc.fingertip_path(ee, seq, BOUNDS)
-    assert free[0, :, 2].tolist() == pytest.approx([0.025, -0.005, -0.035, -0.025], abs=1e-6)
-    assert held[0, :, 2].tolist() == pytest.approx([0.025, 0.005, 0.005, 0.015], abs=1e-6)
-
-
-def test_a_clipped_path_keeps_to_the_reach_and_the_box() -> None:
-    seq = torch.zeros((2, 2, 7))
-    seq[0, :, 0] = 0.05  # out along x past the reach, at y = 0.3
-    seq[1, :, 1] = -0.05  # along -y past the box's side
-    ee = np.array([[0.7, 0.3, 0.1]])
-    path = wc.fingertip_path(ee[0], seq, BOUNDS)
-    assert float(torch.linalg.vector_norm(path[0, -1, :2])) == pytest.approx(0.78, abs=1e-6)
-    low = wc.fingertip_path(np.array([0.5, -0.42, 0.1]), seq, BOUNDS)
-    assert low[1, :, 1].tolist() == pytest.approx([-0.45, -0.45], abs=1e-6)
-    inside = wc.fingertip_path(np.array([0.4, 0.0, 0.1]), seq[1:], BOUNDS)
-    assert torch.allclose(inside, wc.fingertip_path(np.array([0.4, 0.0, 0.1]), seq[1:]))
-
-
-def test_the_planner_knows_the_sims_workspace_by_default() -> None:
-    from services.sim.robot import Limits
-
-    lim, s = Limits(), PlannerSettings()
-    assert s.workspace_min_m == tuple(lim.workspace_min_m)
-    assert s.workspace_max_m == tuple(lim.workspace_max_m)
-    assert s.max_reach_m == lim.max_reach_m and s.max_step_m == lim.max_step_m
-
-
 def _square(img: np.ndarray, uv: tuple[float, float], half: int, rgb: tuple[int, ...]) -> None:
     u, v = round(uv[0]), round(uv[1])
     img[v - half : v + half, u - half : u + half] = rgb
