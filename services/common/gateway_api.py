@@ -13,7 +13,7 @@ from typing import Annotated, Any, ClassVar, Literal, TypeVar
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from services.common.http import ServiceClient
-from services.common.schemas import Box, Matrix3, Matrix4, NpyB64, PngB64, Strict
+from services.common.schemas import Box, Matrix3, Matrix4, NpyB64, PngB64, Strict, Vec3
 
 Axis = Literal[-1, 0, 1]
 Int64 = Annotated[int, Field(ge=-(2**63), le=2**63 - 1)]
@@ -76,6 +76,13 @@ class GatewayRequest(Strict):
     )
     subtask_index: int | None = Field(
         default=None, ge=0, description="force the current sub-task (else inferred)"
+    )
+    recalled: dict[str, Vec3] = Field(
+        default_factory=dict,
+        max_length=32,
+        description="world points (metres) where the caller saw objects on an earlier frame, "
+        "by class: an object to pick that O_t does not show, far from the gripper, is looked "
+        "for there rather than assumed behind the gripper",
     )
     backend: str | None = Field(
         default=None, max_length=64, description='override the configured backend ("a>b" chains)'

@@ -191,6 +191,13 @@ class PlannerSettings(ServiceSettings):
         "(on its surface the carried object is pushed against a bowl's rim; docs/planner.md); "
         'JSON list, e.g. ["pick","wipe"]',
     )
+    recall: bool = Field(
+        default=False,
+        description="send φs and φC the world points of the surveyed sub-goals (O_0's boxes "
+        "lifted to their surface heights) as ``recalled``: an object to pick that O_t does not "
+        "show, far from the gripper, is looked for there, not assumed under the gripper (needs "
+        "``survey``)",
+    )
     survey: bool = Field(
         default=True,
         description="on an episode's first step, ask φC for every sub-task's sub-goal on O_0 as "

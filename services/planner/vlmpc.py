@@ -134,6 +134,19 @@ def surveyed_sub_goal(
     return loc.model_copy(update={"sub_goal": Box.model_validate(seen["box"])}), seen["z"]
 
 
+def recalled_points(state: dict[str, Any], camera: Camera) -> dict[str, list[float]]:
+    """The survey's sub-goals as world points: each O_0 box centre lifted to its surface
+    height (settings.recall); empty before the survey."""
+    seen = state.get("survey") or {}
+    out: dict[str, list[float]] = {}
+    for name, rec in seen.items():
+        b = rec["box"]
+        uv = torch.tensor([(b["x1"] + b["x2"]) / 2, (b["y1"] + b["y2"]) / 2])
+        point = wc.lift(camera, uv, torch.tensor(float(rec["z"])))
+        out[name] = [round(float(v), 4) for v in point]
+    return out
+
+
 SETTLING_VERBS = ("place", "push")
 
 
@@ -185,12 +198,14 @@ class VLMPC:
             return cfg
         return dataclasses.replace(cfg, num_samples=1, include_mean=True)
 
-    @staticmethod
-    def _request_fields(ctx: EpisodeContext) -> dict[str, Any]:
-        """What every prompt is sent: O_t with its depth and camera, G ∨ L, the robot's state."""
+    def _request_fields(self, ctx: EpisodeContext) -> dict[str, Any]:
+        """What every prompt is sent: O_t with its depth and camera, G ∨ L, the robot's state
+        (and, with ``recall``, where the survey saw each sub-goal)."""
         obs, task = ctx.observation, ctx.task
         settled = ctx.state.get("settled_upto")
+        recalled = recalled_points(ctx.state, ctx.camera) if self.settings.recall else {}
         return {
+            "recalled": recalled,
             "image": obs.rgb,
             "instruction": task.instruction,
             "goal_image": task.goal_image,

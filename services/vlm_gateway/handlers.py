@@ -67,18 +67,29 @@ GOAL_TASK = (
 def prompt_values(gw: Gateway, p: Prepared) -> dict[str, str]:
     """The ``$name`` values every template may use."""
     done = [*p.achieved, *(f"{k}={v}" for k, v in p.hints.items())]
+    achieved = f"Already achieved: {'; '.join(done)}." if done else ""
     goal = ""
     if p.goal_png:
         goal = f" The {'second ' if p.image_png else ''}image is the goal image G."
     return {
         "instruction": p.req.instruction.strip() or GOAL_TASK,
         "goal_sentence": goal,
-        "achieved_sentence": f"Already achieved: {'; '.join(done)}." if done else "",
+        "achieved_sentence": " ".join(filter(None, [achieved, _recalled_sentence(p.req.recalled)])),
         "axes": describe_axes(p.camera.world_T_cam if p.camera else None),
         "image_sentence": (
             f"The {'first ' if p.goal_png else ''}image shows the scene O_t." if p.image_png else ""
         ),
     }
+
+
+def _recalled_sentence(recalled: dict[str, list[float]]) -> str:
+    """Where the caller saw objects before: for one the image does not show now."""
+    if not recalled:
+        return ""
+    where = "; ".join(
+        f"{name} at ({', '.join(f'{v:.3f}' for v in xyz)})" for name, xyz in recalled.items()
+    )
+    return f"Seen on an earlier frame (world, metres), if this image does not show it: {where}."
 
 
 def display(gw: Gateway, cls: str) -> str:
@@ -211,7 +222,7 @@ async def _rules_localize(
     _region_centres(state, subtasks, p)
     seen = dict(state.boxes)  # the answer reports what was seen; the rules also use the hidden
     cam_at = None if p.camera is None else np.asarray(p.camera.world_T_cam)[:3, 3]
-    hidden = rules.fill_occluded(subtasks, state, cam_at, gw.rules)
+    hidden = rules.fill_occluded(subtasks, state, cam_at, gw.rules, p.req.recalled)
     i = rules.current_subtask(subtasks, _start_index(gw, p, subtasks), state, gw.rules)
     goal = rules.sub_goal_of(subtasks[i])
     goal_box = rules.region_box(goal, seen)

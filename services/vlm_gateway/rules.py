@@ -41,7 +41,7 @@ from services.common.schemas import Box
 from services.vlm_gateway.scene import GRIPPER, OFF_TABLE
 
 RULES_ID = "local-rules"
-RULES_VERSION = 19
+RULES_VERSION = 20
 """Bumped when a rule changes (the prompt id/version of answers the rules give). v9: goal
 plans where O_t looks like G (v8 refused them); every answer v8 gave is the same. v10: the
 desk tasks' pull / slide (new classes and verbs); a request with no task infers, on a tie,
@@ -67,7 +67,9 @@ answers w_D = 0 in a wipe sub-task with a goal image (was 0.5 when it is the las
 a flat object (the towel) aims at half its top's height, not its top surface
 (:func:`grasp_z`); all else as in v17. v19: φC's 3-D aim in a wipe holds the fingertips at the
 height the towel is held at, not on the spill's surface (:func:`aim_m`); φs's direction and
-everything else as in v18."""
+everything else as in v18. v20: an object to pick that O_t does not show, which the caller
+``recalled`` more than ``recall_far_m`` from the fingertips, is there, not under the gripper
+(:func:`fill_occluded`); a request without ``recalled`` is answered as in v19."""
 
 
 @dataclass(frozen=True)
@@ -103,6 +105,10 @@ class RuleParams:
     its centre is half its width past the edge; a margin beyond any block's half width)."""
     hidden_surface_m: float = 0.05
     """A hidden surface being wiped is taken to lie this far past the gripper (line of sight)."""
+    recall_far_m: float = 0.06
+    """An object to pick that O_t does not show is looked for where the caller recalls it
+    (``recalled``) when that is this far from the fingertips (horizontally); nearer, the
+    gripper hides it and may have nudged it, so it is under the gripper."""
     area_inner: float = 0.5
     """An object pushed to a named area is there with its centre in this central fraction of
     the area's box (the box's edge is further from the area's centre than the area holds)."""
@@ -275,18 +281,30 @@ def fill_occluded(
     s: SceneState,
     camera_at: np.ndarray | None = None,
     p: RuleParams | None = None,
+    recalled: dict[str, list[float]] | None = None,
 ) -> list[str]:
     """Plan objects the camera cannot see while the gripper is visible are behind it (the
     camera faces the robot): for the rules they sit at the gripper. A surface being wiped
     (the spill under the towel) lies on, past the gripper along the camera's line of sight, so
     the wipe carries on into it; so does an object pushed to an area (the gripper comes down
     behind it on the camera's side), down that line to a block's height. ``camera_at``: the
-    camera's world position (x, y, and z for the pushed objects). Returns their names."""
+    camera's world position (x, y, and z for the pushed objects). An object to pick that the
+    caller ``recalled`` from an earlier frame, far from the fingertips, is there instead (the
+    arm hides it, not the hand: it is neither behind the gripper nor reported hidden).
+    Returns the names put behind the gripper."""
     p = p or RuleParams()
     hidden = []
     wiped = [t.destination for t in subtasks if t.verb == "wipe" and t.destination]
     pushed = {t.target for t in subtasks if t.verb == "push" and moves_to_destination(t)}
+    picked = {t.target for t in subtasks if t.verb == "pick"}
     for name in dict.fromkeys([*(t.target for t in subtasks), *wiped]):
+        if name in picked and name not in s.boxes and GRIPPER in s.centres and recalled:
+            at = recalled.get(name)
+            ee = s.centres[GRIPPER]
+            if at is not None and float(np.hypot(*(np.asarray(at)[:2] - ee[:2]))) > p.recall_far_m:
+                s.centres[name] = np.asarray(at, dtype=np.float64)
+                s.boxes[name] = s.boxes[GRIPPER].model_copy(update={"label": name, "score": 0.3})
+                continue
         if name not in s.boxes and GRIPPER in s.boxes:
             s.boxes[name] = s.boxes[GRIPPER].model_copy(update={"label": name, "score": 0.3})
             if GRIPPER in s.centres:

@@ -3,13 +3,15 @@ a sub-goal hidden when its sub-task begins taken from it."""
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 
 from services.common.codecs import decode_png, encode_png
 from services.common.gateway_api import LocalizeRequest, LocalizeResult, SubTask
 from services.common.planner_api import PlanRequest
 from services.common.schemas import Box
-from services.planner.vlmpc import surveyed_sub_goal
+from services.planner.vlmpc import recalled_points, surveyed_sub_goal
 from tests.planner.conftest import LocalStack
 
 SMALL = {"num_samples": 8, "horizon": 2}
@@ -103,3 +105,35 @@ async def test_a_sub_goal_hidden_on_o_t_is_costed_at_its_surveyed_box_and_height
     raised = {**survey, "peach": {**survey["peach"], "z": survey["peach"]["z"] + 0.3}}
     high = await pc.plan(hidden.model_copy(update={"state": {"survey": raised}}))
     assert high.costs is not None and high.costs["vlm"] != on.costs["vlm"]
+
+
+async def test_recall_sends_the_surveyed_sub_goals_as_world_points(local_stack: LocalStack) -> None:
+    """``recall``: from the step after the survey, φs and φC are told where each sub-goal was
+    seen on O_0 — its box centre lifted to its surface height, near the object itself."""
+    from services.planner.base import make_planner
+    from services.planner.settings import PlannerSettings
+    from services.sim.core import make_env
+
+    pc, sim = local_stack.planner, local_stack.sim
+    env = await sim.create("long_horizon", seed=45)
+    task = (await sim.goal(env.env_id)).model_copy(update={"goal_image": None})
+    req = PlanRequest(
+        observation=env.observation, task=task, method="vlmpc-oracle", seed=1,
+        env_id=env.env_id, params={**SMALL, "survey": True, "recall": True},
+    )  # fmt: skip
+    state = (await pc.plan(req)).state
+    points = recalled_points(state, env.observation.camera())
+    truth = make_env("long_horizon", seed=45)
+    try:
+        where = truth.object_positions()
+    finally:
+        truth.close()
+    assert set(points) == {"peach", "plate", "towel", "spill"}
+    for name in ("peach", "plate", "towel"):
+        assert np.hypot(*(np.array(points[name]) - where[name])[:2]) < 0.03, name
+    planner = make_planner("vlmpc", PlannerSettings(recall=True))
+    ctx = SimpleNamespace(observation=env.observation, task=task, state=state,
+                          camera=env.observation.camera())  # fmt: skip
+    assert planner._request_fields(ctx)["recalled"] == points
+    off = make_planner("vlmpc", PlannerSettings())
+    assert off._request_fields(ctx)["recalled"] == {}

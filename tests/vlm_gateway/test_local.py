@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from services.common.codecs import encode_npy_b64, encode_png
+from services.common.codecs import decode_png, encode_npy_b64, encode_png
 from services.common.gateway_api import LocalizeResponse, SubTask
 from services.sim.core import TASKS, make_env
 from services.sim.tasks import BENCHMARK_TASKS
@@ -242,6 +242,66 @@ def test_a_pick_target_hidden_under_the_gripper_is_grasped_from_above() -> None:
     rules.fill_occluded(plan, s)
     d = rules.direction(plan[0], "cube", s, p, None)
     assert (d.dx, d.dy, d.dz, d.g) == (0, 0, 0, 1)  # at grasp height: close
+
+
+def test_a_pick_target_recalled_far_from_the_gripper_is_gone_to_not_grasped_under_it() -> None:
+    """Just after a place the arm can hide the towel still to pick: the caller's recalled point
+    (where it saw the towel before) is where the pick goes, not down onto the plate."""
+    p = rules.RuleParams()
+    plan = [SubTask(verb="pick", target="towel")]
+    s = _state(gripper=(0.64, -0.09, 0.09))
+    far = {"towel": [0.51, -0.19, 0.006]}
+    assert rules.fill_occluded(plan, s, None, p, far) == [] and not s.hidden
+    assert np.allclose(s.centres["towel"], far["towel"])
+    d = rules.direction(plan[0], "towel", s, p, None)
+    assert (d.dx, d.dy, d.g) == (-1, -1, 0)  # over to it, fingers open
+    s = _state(gripper=(0.53, -0.17, 0.09))  # recalled within reach of the fingers: under them
+    assert rules.fill_occluded(plan, s, None, p, far) == ["towel"]
+    d = rules.direction(plan[0], "towel", s, p, None)
+    assert (d.dx, d.dy, d.dz, d.g) == (0, 0, -1, 0)
+    s = _state(gripper=(0.64, -0.09, 0.09), towel=(0.60, -0.05, 0.006))  # seen: the image wins
+    rules.fill_occluded(plan, s, None, p, far)
+    assert np.allclose(s.centres["towel"], [0.60, -0.05, 0.006])
+
+
+async def test_a_recalled_pick_target_through_the_api() -> None:
+    """On a sim scene with the cube painted out: without ``recalled`` φs goes straight down
+    (the cube is taken to be under the gripper), with the cube's point recalled it heads over
+    to it; a recalled point that is not 3 numbers is a 422. The remote prompts say it too."""
+    from services.vlm_gateway.handlers import _recalled_sentence
+
+    env = make_env("put_in_bowl", seed=3, image_size=(128, 128))
+    try:
+        obs, cube = env.observe(), env.object_positions()["cube"]
+        box = env.ground_truth_boxes()["cube"]
+    finally:
+        env.close()
+    img = decode_png(obs.rgb)
+    x1, y1, x2, y2 = (int(v) for v in (box.x1 - 2, box.y1 - 2, box.x2 + 3, box.y2 + 3))
+    img[y1:y2, x1:x2] = img[y2 + 2, x1]  # the table just below it
+    rgb = png(img)
+    extra = {
+        "depth": obs.depth, "intrinsics": obs.intrinsics, "world_T_cam": obs.world_T_cam,
+        "task": "put_in_bowl", "achieved": [{"grasped": False, "gripper_closed": False}],
+    }  # fmt: skip
+    offset = np.array(cube) - np.array(obs.ee_pose.position_m)
+    assert np.hypot(*offset[:2]) > rules.RuleParams().recall_far_m
+    async with gateway() as (_, client):
+        blind = (await client.post("/v1/direction", json=request(rgb, **extra))).json()["result"]
+        body = request(rgb, recalled={"cube": cube}, **extra)
+        r = await client.post("/v1/direction", json=body)
+        bad = await client.post("/v1/direction", json=request(rgb, recalled={"cube": [1.0]}))
+    assert (blind["dx"], blind["dy"], blind["dz"]) == (0, 0, -1), blind["reasoning"]
+    assert r.status_code == 200, r.text
+    d = r.json()["result"]
+    for axis, key in ((0, "dx"), (1, "dy")):
+        if abs(offset[axis]) > 0.03:
+            assert d[key] == int(np.sign(offset[axis])), (key, offset, d)
+    assert bad.status_code == 422 and bad.headers["content-type"].startswith(
+        "application/problem+json"
+    )
+    assert _recalled_sentence({}) == ""
+    assert "cube at (0.510, -0.190, 0.006)" in _recalled_sentence({"cube": [0.51, -0.19, 0.006]})
 
 
 def _sim_scene(task: str, seed: int) -> tuple[Any, dict[str, Any], dict[str, Any]]:
