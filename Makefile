@@ -11,7 +11,7 @@ UV     ?= $(BIN)/uv
 TORCH_INDEX_URL ?=
 PIP_TORCH := $(if $(TORCH_INDEX_URL),--extra-index-url $(TORCH_INDEX_URL))
 
-.PHONY: venv lock demo test lint stack eval eval-v3 eval-v4 eval-v5 eval-v6 eval-v7 eval-v8 eval-v9 eval-v9-grip eval-v10 eval-v11 eval-v12 compose-check clean
+.PHONY: venv lock demo test lint stack eval eval-v3 eval-v4 eval-v5 eval-v6 eval-v7 eval-v8 eval-v9 eval-v9-grip eval-v10 eval-v11 eval-v12 eval-v13 compose-check clean
 
 # the versions of the lock, hash-checked; then the project itself, without resolving anything
 $(STAMP): pyproject.toml $(LOCKS)/dev.txt
@@ -223,6 +223,16 @@ eval-v12: $(STAMP)
 	  $(V12_RUN) --base-port 26000 --methods vlmpc --tasks long_horizon ) & a=$$!; \
 	$(V12_RUN) --base-port 27000 --methods vlmpc-oracle --tasks wipe_spill && wait $$a
 	$(REPORT) --name protocol-v12-sweep --against protocol-v9
+
+## recalled sub-goals, opt-in (PLANNER_RECALL, rules v20, 24 Dec 2026): long_horizon's vlmpc on
+## both inputs (results/protocol-v13-recall; both cores: two stacks)
+V13_RUN = $(BIN)/python -m services.eval run --runs-dir results --launch --name protocol-v13-recall \
+	--seeds test:20 --parallel 1 --methods vlmpc --tasks long_horizon
+eval-v13: export PLANNER_RECALL = true
+eval-v13: $(STAMP)
+	$(V13_RUN) --base-port 28000 --inputs language & a=$$!; \
+	$(V13_RUN) --base-port 29000 --inputs goal && wait $$a
+	$(REPORT) --name protocol-v13-recall --against protocol-v11
 
 compose-check:
 	docker-compose -f docker-compose.yml config -q
