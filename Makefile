@@ -225,13 +225,15 @@ eval-v12: $(STAMP)
 	$(REPORT) --name protocol-v12-sweep --against protocol-v9
 
 ## recalled sub-goals, opt-in (PLANNER_RECALL, rules v20, 24 Dec 2026): long_horizon's vlmpc on
-## both inputs (results/protocol-v13-recall; both cores: two stacks)
+## both inputs and vlmpc-oracle on language (results/protocol-v13-recall; both cores: two stacks)
 V13_RUN = $(BIN)/python -m services.eval run --runs-dir results --launch --name protocol-v13-recall \
 	--seeds test:20 --parallel 1 --methods vlmpc --tasks long_horizon
 eval-v13: export PLANNER_RECALL = true
 eval-v13: $(STAMP)
 	$(V13_RUN) --base-port 28000 --inputs language & a=$$!; \
 	$(V13_RUN) --base-port 29000 --inputs goal && wait $$a
+	$(V13_RUN) --base-port 28000 --inputs language --methods vlmpc-oracle --seeds 20000-20009 & a=$$!; \
+	$(V13_RUN) --base-port 29000 --inputs language --methods vlmpc-oracle --seeds 20010-20019 && wait $$a
 	$(REPORT) --name protocol-v13-recall --against protocol-v11
 
 compose-check:
