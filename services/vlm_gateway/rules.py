@@ -296,30 +296,28 @@ def fill_occluded(
     hidden = []
     wiped = [t.destination for t in subtasks if t.verb == "wipe" and t.destination]
     pushed = {t.target for t in subtasks if t.verb == "push" and moves_to_destination(t)}
-    picked = {t.target for t in subtasks if t.verb == "pick"}
+    picked, far = {t.target for t in subtasks if t.verb == "pick"}, p.recall_far_m
     for name in dict.fromkeys([*(t.target for t in subtasks), *wiped]):
-        if name in picked and name not in s.boxes and GRIPPER in s.centres and recalled:
-            at = recalled.get(name)
-            ee = s.centres[GRIPPER]
-            if at is not None and float(np.hypot(*(np.asarray(at)[:2] - ee[:2]))) > p.recall_far_m:
-                s.centres[name] = np.asarray(at, dtype=np.float64)
-                s.boxes[name] = s.boxes[GRIPPER].model_copy(update={"label": name, "score": 0.3})
-                continue
-        if name not in s.boxes and GRIPPER in s.boxes:
-            s.boxes[name] = s.boxes[GRIPPER].model_copy(update={"label": name, "score": 0.3})
-            if GRIPPER in s.centres:
-                ee = s.centres[GRIPPER]
-                s.centres[name] = ee.copy()
-                if name in pushed and camera_at is not None and len(camera_at) == 3:
-                    ray = ee - camera_at
-                    if ray[2] < 0 and ee[2] > p.hidden_pushed_z_m:
-                        s.centres[name] = ee + ray * (p.hidden_pushed_z_m - ee[2]) / ray[2]
-                elif name in wiped and camera_at is not None:
-                    view = ee[:2] - camera_at[:2]
-                    norm = float(np.linalg.norm(view))
-                    if norm > 1e-6:
-                        s.centres[name][:2] += view / norm * p.hidden_surface_m
-            hidden.append(name)
+        if name in s.boxes or GRIPPER not in s.boxes:
+            continue
+        s.boxes[name] = s.boxes[GRIPPER].model_copy(update={"label": name, "score": 0.3})
+        ee = s.centres.get(GRIPPER)
+        at = (recalled or {}).get(name) if name in picked else None
+        if ee is not None and at is not None and np.hypot(at[0] - ee[0], at[1] - ee[1]) > far:
+            s.centres[name] = np.asarray(at, dtype=np.float64)  # the arm hides it, not the hand
+            continue
+        if ee is not None:
+            s.centres[name] = ee.copy()
+            if name in pushed and camera_at is not None and len(camera_at) == 3:
+                ray = ee - camera_at
+                if ray[2] < 0 and ee[2] > p.hidden_pushed_z_m:
+                    s.centres[name] = ee + ray * (p.hidden_pushed_z_m - ee[2]) / ray[2]
+            elif name in wiped and camera_at is not None:
+                view = ee[:2] - camera_at[:2]
+                norm = float(np.linalg.norm(view))
+                if norm > 1e-6:
+                    s.centres[name][:2] += view / norm * p.hidden_surface_m
+        hidden.append(name)
     s.hidden.update(hidden)
     return hidden
 
