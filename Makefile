@@ -11,7 +11,7 @@ UV     ?= $(BIN)/uv
 TORCH_INDEX_URL ?=
 PIP_TORCH := $(if $(TORCH_INDEX_URL),--extra-index-url $(TORCH_INDEX_URL))
 
-.PHONY: venv lock demo test lint stack eval eval-v3 eval-v4 eval-v5 eval-v6 eval-v7 eval-v8 eval-v9 eval-v9-grip eval-v10 eval-v11 eval-v12 eval-v13 compose-check clean
+.PHONY: venv lock demo test lint stack eval eval-v3 eval-v4 eval-v5 eval-v6 eval-v7 eval-v8 eval-v9 eval-v9-grip eval-v10 eval-v11 eval-v12 eval-v13 eval-v14 compose-check clean
 
 # the versions of the lock, hash-checked; then the project itself, without resolving anything
 $(STAMP): pyproject.toml $(LOCKS)/dev.txt
@@ -235,6 +235,26 @@ eval-v13: $(STAMP)
 	$(V13_RUN) --base-port 28000 --inputs language --methods vlmpc-oracle --seeds 20000-20009 & a=$$!; \
 	$(V13_RUN) --base-port 29000 --inputs language --methods vlmpc-oracle --seeds 20010-20019 && wait $$a
 	$(REPORT) --name protocol-v13-recall --against protocol-v11
+
+## the sampling mean's height step to φC's aim in a wipe, opt-in (PLANNER_MEAN_HEIGHT_VERBS, 24 Dec
+## 2026): wipe_spill's vlmpc, vlmpc-prior (both inputs) and vlmpc-oracle (language), long_horizon's
+## vlmpc-prior (both inputs) in results/protocol-v14-hold; long_horizon's vlmpc (both inputs) with
+## PLANNER_RECALL as well in results/protocol-v14-hold-recall (both cores: two stacks)
+V14_RUN = $(BIN)/python -m services.eval run --runs-dir results --launch --seeds test:20 --parallel 1
+eval-v14: export PLANNER_MEAN_HEIGHT_VERBS = ["wipe"]
+eval-v14: $(STAMP)
+	( $(V14_RUN) --name protocol-v14-hold --base-port 30000 --methods vlmpc-oracle \
+	    --tasks wipe_spill --inputs language --seeds 20000-20009 && \
+	  PLANNER_RECALL=true $(V14_RUN) --name protocol-v14-hold-recall --base-port 30000 \
+	    --methods vlmpc --tasks long_horizon --inputs language,goal ) & a=$$!; \
+	( $(V14_RUN) --name protocol-v14-hold --base-port 31000 --methods vlmpc-oracle \
+	    --tasks wipe_spill --inputs language --seeds 20010-20019 && \
+	  $(V14_RUN) --name protocol-v14-hold --base-port 31000 --methods vlmpc,vlmpc-prior \
+	    --tasks wipe_spill --inputs language,goal && \
+	  $(V14_RUN) --name protocol-v14-hold --base-port 31000 --methods vlmpc-prior \
+	    --tasks long_horizon --inputs language,goal ) && wait $$a
+	$(REPORT) --name protocol-v14-hold --against protocol-v8
+	$(REPORT) --name protocol-v14-hold-recall --against protocol-v13-recall
 
 compose-check:
 	docker-compose -f docker-compose.yml config -q

@@ -40,6 +40,15 @@ def blend_mean(
     return mu
 
 
+def hold_height(mu: torch.Tensor, dz_m: float, w_m: float) -> torch.Tensor:
+    """μ_t with its height step replaced by ``dz_m`` (the way to φC's aim height), at most
+    ``w_m``: a sign times w_m (Eq. 2) overshoots a height the fingertips are nearer than w_m
+    to, and lands anywhere in φs's dead band."""
+    out = mu.clone()
+    out[2] = max(-w_m, min(w_m, float(dz_m)))
+    return out
+
+
 @dataclass(frozen=True)
 class SamplingConfig:
     num_samples: int  # N

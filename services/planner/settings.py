@@ -191,6 +191,14 @@ class PlannerSettings(ServiceSettings):
         "(on its surface the carried object is pushed against a bowl's rim; docs/planner.md); "
         'JSON list, e.g. ["pick","wipe"]',
     )
+    mean_height_verbs: tuple[str, ...] = Field(
+        default=(),
+        description="sub-task verbs in which the sampling mean's height step (Eq. 2's dz) goes "
+        "to the height of φC's 3-D aim, at most w_m a step, instead of φs's sign of it: in a "
+        "wipe φs aims at the spill's surface, the first step takes the fingertips to the "
+        'workspace floor, and a towel dragged there rolls onto its edge (docs/planner.md, "A '
+        'towel rolled onto its edge"); JSON list, e.g. ["wipe"]; [] = Eq. 2 as written',
+    )
     recall: bool = Field(
         default=False,
         description="send φs and φC the world points of the surveyed sub-goals (O_0's boxes "

@@ -295,9 +295,10 @@ class VLMPC:
         return frames
 
     def _sampling_mean(
-        self, answers: dict[str, Any], state: dict[str, Any]
+        self, answers: dict[str, Any], ctx: EpisodeContext
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
-        """(μ_t, μ_VLM, μ_sub) — Eqs. 1-3, or μ = 0 with a 50/50 gripper for ``-rs``."""
+        """(μ_t, μ_VLM, μ_sub) — Eqs. 1-3, or μ = 0 with a 50/50 gripper for ``-rs``; in
+        ``mean_height_verbs`` μ_t's height step goes to φC's aim height (:func:`cs.hold_height`)."""
         s = self.settings
         if self.variant.mean == "zero":
             mu = torch.zeros(7)
@@ -305,9 +306,15 @@ class VLMPC:
             return mu, torch.zeros(7), None
         direction = torch.tensor(answers["direction"].result.as_list(), dtype=torch.float32)
         mu_v = cs.mu_vlm(direction, s.w_m, s.w_r)
-        prev = state.get("mu_sub")
+        prev = ctx.state.get("mu_sub")
         mu_sub = torch.tensor(prev, dtype=torch.float32) if prev is not None else None
-        return cs.blend_mean(mu_v, mu_sub, s.w_vlm, s.w_sub), mu_v, mu_sub
+        mu = cs.blend_mean(mu_v, mu_sub, s.w_vlm, s.w_sub)
+        loc = answers["localize"].result if "localize" in answers else None
+        verb = loc.subtask.verb if loc is not None and loc.subtask is not None else None
+        if verb in s.mean_height_verbs and loc is not None and loc.aim_m is not None:
+            ee_z = float(ctx.observation.ee_pose.position_m[2])
+            mu = cs.hold_height(mu, float(loc.aim_m[2]) - ee_z, s.w_m)
+        return mu, mu_v, mu_sub
 
     @staticmethod
     def _held(named: list[tuple[Box, str]], moved: Box | None, lost: str) -> tuple[int, ...]:
@@ -524,7 +531,7 @@ class VLMPC:
         t_start = time.perf_counter()
         answers = await self._ask_vlm(ctx, timings)
         t0 = time.perf_counter()
-        mu, mu_v, mu_sub = self._sampling_mean(answers, ctx.state)
+        mu, mu_v, mu_sub = self._sampling_mean(answers, ctx)
         cfg = self.candidate_config()
         seq = cs.sample_sequences(mu, cfg, torch.Generator().manual_seed(ctx.seed))
         timings["sampling_ms"] = (time.perf_counter() - t0) * 1000.0
