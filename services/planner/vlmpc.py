@@ -310,10 +310,9 @@ class VLMPC:
         mu_sub = torch.tensor(prev, dtype=torch.float32) if prev is not None else None
         mu = cs.blend_mean(mu_v, mu_sub, s.w_vlm, s.w_sub)
         loc = answers["localize"].result if "localize" in answers else None
-        verb = loc.subtask.verb if loc is not None and loc.subtask is not None else None
-        if verb in s.mean_height_verbs and loc is not None and loc.aim_m is not None:
-            ee_z = float(ctx.observation.ee_pose.position_m[2])
-            mu = cs.hold_height(mu, float(loc.aim_m[2]) - ee_z, s.w_m)
+        aim_z = None if loc is None else self._aim_height(loc, s.mean_height_verbs)
+        if aim_z is not None:
+            mu = cs.hold_height(mu, aim_z - float(ctx.observation.ee_pose.position_m[2]), s.w_m)
         return mu, mu_v, mu_sub
 
     @staticmethod
@@ -439,12 +438,15 @@ class VLMPC:
         reaching = loc.subtask is not None and loc.subtask.verb == "reach"
         return target == "aim" or (target == "reach_aim" and reaching)
 
-    def _aim_height(self, loc: LocalizeResult) -> float | None:
-        """The height of φC's aim where Eq. 12 draws the fingertips to it (``aim_height_verbs``)."""
+    def _aim_height(
+        self, loc: LocalizeResult, verbs: tuple[str, ...] | None = None
+    ) -> float | None:
+        """The height of φC's aim in a sub-task of ``verbs``: where Eq. 12 draws the fingertips
+        to it (``aim_height_verbs``, the default) or μ_t steps to it (``mean_height_verbs``)."""
         verb = loc.subtask.verb if loc.subtask is not None else None
-        if verb not in self.settings.aim_height_verbs or loc.aim_m is None:
+        if verb not in (self.settings.aim_height_verbs if verbs is None else verbs):
             return None
-        return float(loc.aim_m[2])
+        return None if loc.aim_m is None else float(loc.aim_m[2])
 
     def _image_cost(
         self,
