@@ -11,7 +11,7 @@ UV     ?= $(BIN)/uv
 TORCH_INDEX_URL ?=
 PIP_TORCH := $(if $(TORCH_INDEX_URL),--extra-index-url $(TORCH_INDEX_URL))
 
-.PHONY: venv lock demo test lint stack eval eval-v3 eval-v4 eval-v5 eval-v6 eval-v7 eval-v8 eval-v9 eval-v9-grip eval-v10 eval-v11 eval-v12 eval-v13 eval-v14 compose-check clean
+.PHONY: venv lock demo test lint stack eval eval-v3 eval-v4 eval-v5 eval-v6 eval-v7 eval-v8 eval-v9 eval-v9-grip eval-v10 eval-v11 eval-v12 eval-v13 eval-v14 eval-v15 compose-check clean
 
 # the versions of the lock, hash-checked; then the project itself, without resolving anything
 $(STAMP): pyproject.toml $(LOCKS)/dev.txt
@@ -255,6 +255,18 @@ eval-v14: $(STAMP)
 	    --tasks long_horizon --inputs language,goal ) && wait $$a
 	$(REPORT) --name protocol-v14-hold --against protocol-v8
 	$(REPORT) --name protocol-v14-hold-recall --against protocol-v13-recall
+
+## the mean's height in a wipe on by default (PLANNER_MEAN_HEIGHT_VERBS=["wipe"], 24 Dec 2026): the
+## cells protocol-v14 did not run, long_horizon's vlmpc (both inputs) and vlmpc-oracle (language),
+## in results/protocol-v15 (both cores: two stacks)
+V15_RUN = $(BIN)/python -m services.eval run --runs-dir results --launch --name protocol-v15 \
+	--seeds test:20 --parallel 1 --tasks long_horizon
+eval-v15: $(STAMP)
+	( $(V15_RUN) --base-port 32000 --methods vlmpc-oracle --inputs language --seeds 20000-20009 && \
+	  $(V15_RUN) --base-port 32000 --methods vlmpc --inputs language ) & a=$$!; \
+	( $(V15_RUN) --base-port 33000 --methods vlmpc-oracle --inputs language --seeds 20010-20019 && \
+	  $(V15_RUN) --base-port 33000 --methods vlmpc --inputs goal ) && wait $$a
+	$(REPORT) --name protocol-v15 --against protocol-v11
 
 compose-check:
 	docker-compose -f docker-compose.yml config -q

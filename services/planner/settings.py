@@ -192,7 +192,7 @@ class PlannerSettings(ServiceSettings):
         'JSON list, e.g. ["pick","wipe"]',
     )
     mean_height_verbs: tuple[str, ...] = Field(
-        default=(),
+        default=("wipe",),
         description="sub-task verbs in which the sampling mean's height step (Eq. 2's dz) goes "
         "to the height of φC's 3-D aim, at most w_m a step, instead of φs's sign of it: in a "
         "wipe φs aims at the spill's surface, the first step takes the fingertips to the "

@@ -50,19 +50,20 @@ def _towel_lowered_to_the_spill(seed: int, z_m: float = 0.025) -> tuple[object, 
 async def test_a_wipe_steps_to_the_aim_height_where_phi_s_heads_for_the_surface(
     local_stack: LocalStack, tmp_path: Path
 ) -> None:
-    """vlmpc-prior executes μ_t: with the setting off, φs's dz = −1 takes a full w_m step
-    down (to the workspace floor); on, the step ends at φC's aim height."""
+    """vlmpc-prior executes μ_t: on the defaults (the setting on) the step ends at φC's aim
+    height; with it off (Eq. 2 as written), φs's dz = −1 takes a full w_m step down (to the
+    workspace floor)."""
     obs, instruction = _towel_lowered_to_the_spill(seed=2)
     task = TaskSpec(task="wipe_spill", instruction=instruction)
     req = PlanRequest(observation=obs, task=task, method="vlmpc-prior", seed=0)
-    off = await local_stack.planner.plan(req)
-    settings = PlannerSettings(runs_dir=tmp_path / "runs", mean_height_verbs=("wipe",))
+    on = await local_stack.planner.plan(req)
+    settings = PlannerSettings(runs_dir=tmp_path / "runs", mean_height_verbs=())
     app = create_app(settings, local_stack.clients)
     async with (
         app.router.lifespan_context(app),
         PlannerClient("http://planner", transport=httpx.ASGITransport(app)) as planner,
     ):
-        on = await planner.plan(req)
+        off = await planner.plan(req)
     loc = on.trace["vlm"]["localize"]["result"]
     assert loc["subtask"]["verb"] == "wipe" and loc["aim_m"] is not None
     ee_z = float(obs.ee_pose.position_m[2])
