@@ -401,7 +401,7 @@ class VLMPC:
         rgb = torch.from_numpy(np.ascontiguousarray(ctx.rgb))  # the vocabulary's, else the median
         known = tuple(box_colours(rgb, torch.tensor(corners), [colour])[0].tolist())
         points, weights = mess_cost.wet_points(ctx.rgb, box, known, ctx.camera, z)
-        height = self._aim_height(loc)
+        height = self._aim_height(loc, s.aim_height_verbs)
         contact = (z if height is None else height) + s.sweep_contact_m
         ee = np.asarray(ctx.observation.ee_pose.position_m, np.float64)
         path = wc.fingertip_path(ee, seq)
@@ -438,13 +438,12 @@ class VLMPC:
         reaching = loc.subtask is not None and loc.subtask.verb == "reach"
         return target == "aim" or (target == "reach_aim" and reaching)
 
-    def _aim_height(
-        self, loc: LocalizeResult, verbs: tuple[str, ...] | None = None
-    ) -> float | None:
-        """The height of φC's aim in a sub-task of ``verbs``: where Eq. 12 draws the fingertips
-        to it (``aim_height_verbs``, the default) or μ_t steps to it (``mean_height_verbs``)."""
+    @staticmethod
+    def _aim_height(loc: LocalizeResult, verbs: tuple[str, ...]) -> float | None:
+        """The height of φC's aim in a sub-task of ``verbs``: the verbs where Eq. 12 draws the
+        fingertips to it (``aim_height_verbs``) or where μ_t steps to it (``mean_height_verbs``)."""
         verb = loc.subtask.verb if loc.subtask is not None else None
-        if verb not in (self.settings.aim_height_verbs if verbs is None else verbs):
+        if verb not in verbs:
             return None
         return None if loc.aim_m is None else float(loc.aim_m[2])
 
@@ -509,7 +508,7 @@ class VLMPC:
         target = lifted[0]
         if self._aiming(loc) and loc.aim_m is not None:  # φs's 3-D aim, fixed over τ
             target = torch.tensor(loc.aim_m, dtype=torch.float32).expand_as(lifted[0])
-        elif (height := self._aim_height(loc)) is not None:
+        elif (height := self._aim_height(loc, s.aim_height_verbs)) is not None:
             target = target.clone()  # e.g. over the spill, at the height the towel is held
             target[..., 2] = height
         cost = vlm_cost(ee, target, interference, s.interference_weight, radius_m)
