@@ -82,7 +82,10 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument("--runs-dir", type=Path, default=Path("runs"))
     rep.add_argument("--readme", type=Path, default=None, help="update its results section")
     rep.add_argument(
-        "--against", default=None, help="an earlier run under --runs-dir: each cell against its own"
+        "--against",
+        default="",
+        help="earlier runs under --runs-dir (comma list): each cell against its own in each run "
+        "that has it, one section per run",
     )
     return ap
 
@@ -92,12 +95,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.cmd == "report":
         from services.eval.summary import write_reports
 
-        earlier = None
-        if args.against is not None:
-            if not (args.runs_dir / args.against / "episodes").is_dir():
-                print(f"error: no run {args.against!r} under {args.runs_dir}", file=sys.stderr)
+        earlier = []
+        for name in filter(None, (n.strip() for n in args.against.split(","))):
+            if not (args.runs_dir / name / "episodes").is_dir():
+                print(f"error: no run {name!r} under {args.runs_dir}", file=sys.stderr)
                 return 2
-            earlier = RunDir(args.runs_dir, args.against)
+            earlier.append(RunDir(args.runs_dir, name))
         run = RunDir(args.runs_dir, args.name)
         print(write_reports(run, readme=args.readme, against=earlier))
         return 0

@@ -296,17 +296,19 @@ def task_figures(results: Sequence[Mapping[str, Any]]) -> str:
     return "\n".join(out)
 
 
-def _against(results: Sequence[Mapping[str, Any]], against: RunDir | None) -> str:
-    if against is None:
-        return ""
-    name = against.path.name
-    return (
-        f"**Against the run `{name}`** (same task, input, method and seeds; the verdict is this "
-        f"run's against `{name}`'s)\n\n{against_run(results, against.results(), name)}\n\n"
-    )
+def _against(results: Sequence[Mapping[str, Any]], against: Sequence[RunDir]) -> str:
+    """One section per earlier run: each holds the cells this run shares with it."""
+    out = []
+    for run in against:
+        name = run.path.name
+        out.append(
+            f"**Against the run `{name}`** (same task, input, method and seeds; the verdict is "
+            f"this run's against `{name}`'s)\n\n{against_run(results, run.results(), name)}\n\n"
+        )
+    return "".join(out)
 
 
-def write_reports(run: RunDir, readme: Path | None = None, against: RunDir | None = None) -> str:
+def write_reports(run: RunDir, readme: Path | None = None, against: Sequence[RunDir] = ()) -> str:
     results = run.results()
     if not results:
         return f"no finished episodes under {run.episodes}"

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 
+from services.eval.__main__ import main
 from services.eval.matrix import EpisodeKey, RunDir, build_matrix, parse_names, parse_seeds
 from services.eval.report import README_END, README_START, Cell, resolved, wilson_interval
 from services.eval.runner import summarise_steps
@@ -182,7 +183,7 @@ def test_a_run_is_compared_with_an_earlier_one_on_the_seeds_both_have(tmp_path: 
         after.save(key, _result("move_to_area", "vlmpc", seed, True, 1.0))
     after.save(EpisodeKey("push_button", "vlmpc", "goal", 0),
                _result("push_button", "vlmpc", 0, True, 1.0, "goal"))  # fmt: skip
-    write_reports(after, against=before)
+    write_reports(after, against=[before])
     text = (after.path / "RESULTS.md").read_text()
     assert "**Against the run `before`**" in text
     # only the five shared seeds count, and 0/5 against 5/5 is resolved
@@ -190,6 +191,30 @@ def test_a_run_is_compared_with_an_earlier_one_on_the_seeds_both_have(tmp_path: 
     assert f"{row} resolved, higher |" in text
     assert "| all of the above | language | vlmpc | 5 |" in text
     assert "| push_button | goal |" not in text.split("**Against")[1].split("**The paper")[0]
+
+
+def test_each_earlier_run_gets_its_own_section_with_the_cells_it_shares(tmp_path: Path) -> None:
+    """`report --against a,b`: a cell is compared in every listed run that has it."""
+    ws, lh, now = (RunDir(tmp_path, n) for n in ("ws-run", "lh-run", "now"))
+    for seed in range(4):
+        ws.save(EpisodeKey("wipe_spill", "vlmpc", "language", seed),
+                _result("wipe_spill", "vlmpc", seed, seed < 2, 1.0))  # fmt: skip
+        lh.save(EpisodeKey("long_horizon", "vlmpc", "language", seed),
+                _result("long_horizon", "vlmpc", seed, False, 1.0))  # fmt: skip
+        for task in ("wipe_spill", "long_horizon"):
+            now.save(EpisodeKey(task, "vlmpc", "language", seed),
+                     _result(task, "vlmpc", seed, True, 1.0))  # fmt: skip
+    assert main(["report", "--runs-dir", str(tmp_path), "--name", "now",
+                 "--against", "ws-run,lh-run"]) == 0  # fmt: skip
+    text = (now.path / "RESULTS.md").read_text()
+    ws_part = text.split("**Against the run `ws-run`**")[1].split("**Against the run `lh-run`**")[0]
+    lh_part = text.split("**Against the run `lh-run`**")[1]
+    assert "| wipe_spill | language | vlmpc | 4 | 50 [15–85] | 100 [51–100] | +50 |" in ws_part
+    assert "| long_horizon |" not in ws_part
+    assert "| long_horizon | language | vlmpc | 4 | 0 [0–49] | 100 [51–100] | +100 |" in lh_part
+    assert "| wipe_spill |" not in lh_part.split("**The paper")[0]
+    assert main(["report", "--runs-dir", str(tmp_path), "--name", "now",
+                 "--against", "ws-run,nowhere"]) == 2  # fmt: skip
 
 
 def test_step_summary_counts_calls_hits_and_the_rules_versions() -> None:
