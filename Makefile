@@ -11,7 +11,7 @@ UV     ?= $(BIN)/uv
 TORCH_INDEX_URL ?=
 PIP_TORCH := $(if $(TORCH_INDEX_URL),--extra-index-url $(TORCH_INDEX_URL))
 
-.PHONY: venv lock demo test lint stack eval eval-v3 eval-v4 eval-v5 eval-v6 eval-v7 eval-v8 eval-v9 eval-v9-grip eval-v10 eval-v11 eval-v12 eval-v13 eval-v14 eval-v15 compose-check clean
+.PHONY: venv lock demo test lint stack eval eval-v3 eval-v4 eval-v5 eval-v6 eval-v7 eval-v8 eval-v9 eval-v9-grip eval-v10 eval-v11 eval-v12 eval-v13 eval-v14 eval-v15 eval-v16 compose-check clean
 
 # the versions of the lock, hash-checked; then the project itself, without resolving anything
 $(STAMP): pyproject.toml $(LOCKS)/dev.txt
@@ -267,6 +267,19 @@ eval-v15: $(STAMP)
 	( $(V15_RUN) --base-port 33000 --methods vlmpc-oracle --inputs language --seeds 20010-20019 && \
 	  $(V15_RUN) --base-port 33000 --methods vlmpc --inputs goal ) && wait $$a
 	$(REPORT) --name protocol-v15 --against protocol-v11
+
+# the mean's height held over the horizon (hold_height_path): the cells whose candidates it
+# changes (vlmpc-prior executes the same first steps)
+V16_RUN = $(BIN)/python -m services.eval run --runs-dir results --launch --name protocol-v16 \
+	--seeds test:20 --parallel 1
+eval-v16: $(STAMP)
+	( $(V16_RUN) --base-port 32000 --tasks wipe_spill --methods vlmpc-oracle --inputs language --seeds 20000-20009 && \
+	  $(V16_RUN) --base-port 32000 --tasks wipe_spill --methods vlmpc --inputs language && \
+	  $(V16_RUN) --base-port 32000 --tasks long_horizon --methods vlmpc --inputs language ) & a=$$!; \
+	( $(V16_RUN) --base-port 33000 --tasks wipe_spill --methods vlmpc-oracle --inputs language --seeds 20010-20019 && \
+	  $(V16_RUN) --base-port 33000 --tasks wipe_spill --methods vlmpc --inputs goal && \
+	  $(V16_RUN) --base-port 33000 --tasks long_horizon --methods vlmpc --inputs goal ) && wait $$a
+	$(REPORT) --name protocol-v16 --against protocol-v14-hold,protocol-v15
 
 compose-check:
 	docker-compose -f docker-compose.yml config -q

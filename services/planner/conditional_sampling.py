@@ -40,12 +40,18 @@ def blend_mean(
     return mu
 
 
-def hold_height(mu: torch.Tensor, dz_m: float, w_m: float) -> torch.Tensor:
-    """μ_t with its height step replaced by ``dz_m`` (the way to φC's aim height), at most
-    ``w_m``: a sign times w_m (Eq. 2) overshoots a height the fingertips are nearer than w_m
-    to, and lands anywhere in φs's dead band."""
-    out = mu.clone()
-    out[2] = max(-w_m, min(w_m, float(dz_m)))
+def hold_height_path(mu: torch.Tensor, dz_m: float, w_m: float, horizon: int) -> torch.Tensor:
+    """μ_t over the horizon [T, 7]: each step's height step is what is left of the way to φC's
+    aim height (at most ``w_m``), so the mean sequence reaches that height and holds it. One
+    such step for all T (the mean of Eq. 2, [7]) climbs T times as far, and Eq. 12, which
+    measures the whole path to the aim, then ranks every candidate that climbs less as better:
+    the chosen first steps end up below μ_t's, and a sweep sinks (docs/planner.md, "The mean's
+    height over the horizon"). Its first step is the way to the aim clipped to ``w_m``."""
+    out = mu.to(torch.float32).reshape(1, 7).repeat(horizon, 1)
+    left = float(dz_m)
+    for k in range(horizon):
+        step = max(-w_m, min(w_m, left))
+        out[k, 2], left = step, left - step
     return out
 
 

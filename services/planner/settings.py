@@ -193,11 +193,12 @@ class PlannerSettings(ServiceSettings):
     )
     mean_height_verbs: tuple[str, ...] = Field(
         default=("wipe",),
-        description="sub-task verbs in which the sampling mean's height step (Eq. 2's dz) goes "
-        "to the height of φC's 3-D aim, at most w_m a step, instead of φs's sign of it: in a "
-        "wipe φs aims at the spill's surface, the first step takes the fingertips to the "
-        'workspace floor, and a towel dragged there rolls onto its edge (docs/planner.md, "A '
-        'towel rolled onto its edge"); JSON list, e.g. ["wipe"]; [] = Eq. 2 as written',
+        description="sub-task verbs in which the sampling mean's height (Eq. 2's dz) goes to "
+        "the height of φC's 3-D aim, at most w_m a step, and holds it over the T steps, instead "
+        "of φs's sign of it at every step: in a wipe φs aims at the spill's surface, the first "
+        "step takes the fingertips to the workspace floor, and a towel dragged there rolls onto "
+        'its edge (docs/planner.md, "A towel rolled onto its edge", "The mean\'s height over '
+        'the horizon"); JSON list, e.g. ["wipe"]; [] = Eq. 2 as written',
     )
     recall: bool = Field(
         default=False,

@@ -298,7 +298,8 @@ class VLMPC:
         self, answers: dict[str, Any], ctx: EpisodeContext
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """(μ_t, μ_VLM, μ_sub) — Eqs. 1-3, or μ = 0 with a 50/50 gripper for ``-rs``; in
-        ``mean_height_verbs`` μ_t's height step goes to φC's aim height (:func:`cs.hold_height`)."""
+        ``mean_height_verbs`` μ_t is a [T, 7] sequence whose height goes to φC's aim height and
+        stays there (:func:`cs.hold_height_path`), else one [7] mean for every step."""
         s = self.settings
         if self.variant.mean == "zero":
             mu = torch.zeros(7)
@@ -312,7 +313,8 @@ class VLMPC:
         loc = answers["localize"].result if "localize" in answers else None
         aim_z = None if loc is None else self._aim_height(loc, s.mean_height_verbs)
         if aim_z is not None:
-            mu = cs.hold_height(mu, aim_z - float(ctx.observation.ee_pose.position_m[2]), s.w_m)
+            dz = aim_z - float(ctx.observation.ee_pose.position_m[2])
+            mu = cs.hold_height_path(mu, dz, s.w_m, s.horizon)
         return mu, mu_v, mu_sub
 
     @staticmethod
@@ -579,7 +581,7 @@ class VLMPC:
             "method": self.name,
             "mu_vlm": _r(mu_v),
             "mu_sub": _r(mu_sub) if mu_sub is not None else None,
-            "mu": _r(mu),
+            "mu": _r(mu[0] if mu.ndim == 2 else mu),  # the step μ_t takes now
             "chosen_index": best,
             "selection": s.selection,
             "executed_index": pick.index,  # None: a blend of candidates (docs/planner.md)

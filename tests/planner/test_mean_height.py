@@ -1,5 +1,6 @@
-"""``mean_height_verbs``: in a wipe the sampling mean's height step goes to φC's aim height
-(the towel swept at 1.2 cm), not φs's sign of the way down to the spill's surface."""
+"""``mean_height_verbs``: in a wipe the sampling mean goes to φC's aim height (the towel swept
+at 1.2 cm) and holds it over the horizon, not φs's sign of the way down to the spill's
+surface at every step."""
 
 from __future__ import annotations
 
@@ -19,13 +20,30 @@ from services.sim.expert import make_expert
 from tests.planner.conftest import LocalStack
 
 
-def test_the_height_step_is_the_way_to_the_aim_clipped_to_w_m() -> None:
+def test_the_mean_sequence_goes_to_the_aim_height_and_holds_it() -> None:
     mu = torch.tensor([0.02, -0.02, -0.02, 0.0, 0.0, 0.01, 1.0])
-    near = cs.hold_height(mu, -0.011, 0.02)
-    assert torch.allclose(near, torch.tensor([0.02, -0.02, -0.011, 0.0, 0.0, 0.01, 1.0]))
-    assert np.isclose(float(cs.hold_height(mu, -0.3, 0.02)[2]), -0.02)  # far above: a step
-    assert np.isclose(float(cs.hold_height(mu, 0.004, 0.02)[2]), 0.004)  # below it: back up
+    near = cs.hold_height_path(mu, -0.011, 0.02, horizon=5)
+    assert near.shape == (5, 7)
+    assert torch.allclose(near[:, 2], torch.tensor([-0.011, 0.0, 0.0, 0.0, 0.0]))
+    assert torch.allclose(near[:, [0, 1, 3, 4, 5, 6]], mu[[0, 1, 3, 4, 5, 6]].expand(5, 6))
+    far = cs.hold_height_path(mu, -0.05, 0.02, horizon=5)[:, 2]  # steps of w_m, then the rest
+    assert torch.allclose(far, torch.tensor([-0.02, -0.02, -0.01, 0.0, 0.0]))
+    below = cs.hold_height_path(mu, 0.004, 0.02, horizon=5)[:, 2]  # below it: back up, once
+    assert np.isclose(float(below[0]), 0.004) and float(below[1:].abs().max()) == 0.0
     assert np.isclose(float(mu[2]), -0.02)  # μ_t itself is left as it was
+
+
+def test_candidates_spread_around_the_held_height_not_a_climb() -> None:
+    """Candidate 0 is the mean sequence; the others' summed height steps centre on the way to
+    the aim (7 mm up), where one [7] mean for all T would centre them on 5 × 7 mm."""
+    mu = torch.tensor([0.0, -0.02, 0.0, 0.0, 0.0, 0.0, 1.0])
+    cfg = cs.SamplingConfig(
+        num_samples=512, horizon=5, sigma=(0.005,) * 6, max_step_m=0.05, max_rot_rad=0.25
+    )
+    seq = cs.sample_sequences(cs.hold_height_path(mu, 0.007, 0.02, 5), cfg, torch.Generator())
+    climb = seq[:, :, 2].sum(dim=1)
+    assert np.isclose(float(climb[0]), 0.007, atol=1e-7)
+    assert abs(float(climb.mean()) - 0.007) < 0.003  # σ of the sum ≈ 1.6 cm / √512 ≈ 0.7 mm
 
 
 def _towel_lowered_to_the_spill(seed: int, z_m: float = 0.025) -> tuple[object, str]:
@@ -73,3 +91,6 @@ async def test_a_wipe_steps_to_the_aim_height_where_phi_s_heads_for_the_surface(
     assert np.isclose(off.actions[0][2], -0.02, atol=1e-6)  # a full step: past the aim
     assert np.isclose(on.actions[0][2], way, atol=1e-5)
     assert np.allclose(on.actions[0][:2], off.actions[0][:2])  # only the height changes
+    # the executed sequence is the mean's: at the aim after its first step, held there
+    assert np.isclose(sum(a[2] for a in on.trace["sequence"]), way, atol=1e-5)
+    assert np.allclose([a[2] for a in off.trace["sequence"]], -0.02, atol=1e-6)
